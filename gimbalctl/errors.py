@@ -1,0 +1,92 @@
+"""The exception tree of gimbalctl; every error the library raises derives from GimbalError.
+
+    GimbalError
+    ├── ConfigError (ValueError)           bad configuration file, key or value
+    │   └── TrajectoryFileError            malformed trajectory file (TOML or CSV)
+    ├── UnreachableError (ValueError)      orientation outside the joint limits
+    ├── GimbalLockRefused                  plan rejected by on_lock = "error"
+    ├── CommError (OSError)                anything between host and servos
+    │   ├── PortOpenError                  port missing, busy, or baud rate refused
+    │   ├── CommTimeoutError (TimeoutError) a servo stopped answering
+    │   ├── CorruptPacketError             bad CRC / truncated status packet
+    │   └── ServoModelMismatch             ping answered with another model number
+    └── ServoFaultError                    a servo-side fault, naming the axis
+        ├── ServoHardwareError             Hardware Error Status bits set (decoded)
+        ├── TrackingError                  actual position too far from commanded
+        └── StallError                     commanded to move but not moving
+
+GimbalLockWarning (UserWarning) is issued, not raised, for plans that pass near tilt = ±90°.
+"""
+
+from __future__ import annotations
+
+
+class GimbalError(Exception):
+    """Base class of every gimbalctl error."""
+
+
+class ConfigError(GimbalError, ValueError):
+    """A configuration file, key or value is wrong; the message names the file, key and value."""
+
+
+class TrajectoryFileError(ConfigError):
+    """A trajectory file is malformed; the message names the file, waypoint or line, key and value."""
+
+
+class UnreachableError(GimbalError, ValueError):
+    """A target orientation cannot be reached within the configured joint limits."""
+
+
+class GimbalLockRefused(GimbalError):
+    """A plan passes closer to gimbal lock than allowed and the policy is ``on_lock = "error"``."""
+
+
+class CommError(GimbalError, OSError):
+    """Communication with the servo bus failed."""
+
+
+class PortOpenError(CommError):
+    """The port could not be opened (missing, busy, or an unsupported baud rate)."""
+
+
+class CommTimeoutError(CommError, TimeoutError):
+    """A servo did not answer within the packet timeout (after the configured retries)."""
+
+
+class CorruptPacketError(CommError):
+    """A status packet arrived corrupt (bad CRC or truncated) after the configured retries."""
+
+
+class ServoModelMismatch(CommError):
+    """A servo answered a ping with a model number other than the configured one."""
+
+
+class ServoFaultError(GimbalError):
+    """A fault on one axis; ``axis`` names it ("pan", "tilt" or "roll") and ``servo_id`` its id."""
+
+    def __init__(self, message: str, *, axis: str | None = None, servo_id: int | None = None):
+        super().__init__(message)
+        self.axis = axis
+        self.servo_id = servo_id
+
+
+class ServoHardwareError(ServoFaultError):
+    """Hardware Error Status (address 70) is non-zero; ``bits`` holds the decoded names."""
+
+    def __init__(self, message: str, *, axis: str | None = None, servo_id: int | None = None,
+                 status: int = 0, bits: tuple[str, ...] = ()):
+        super().__init__(message, axis=axis, servo_id=servo_id)
+        self.status = status
+        self.bits = bits
+
+
+class TrackingError(ServoFaultError):
+    """The present position strayed further from the commanded one than the tracking tolerance."""
+
+
+class StallError(ServoFaultError):
+    """An axis was commanded to move but did not move (blocked or overloaded)."""
+
+
+class GimbalLockWarning(UserWarning):
+    """A planned path passes within ``lock_warn_deg`` of tilt = ±90° (pan and roll axes aligned)."""
