@@ -1,0 +1,454 @@
+"""Gimbal configuration: one TOML file (``config/gimbal.toml``), one loader, one precedence.
+
+``load_config(path=None, *, port=None, baud=None, env=os.environ) -> GimbalConfig``
+
+Precedence, highest first (each setting independently):
+
+1. explicit arguments (what a CLI flag passes): ``path``, ``port``, ``baud``;
+2. the environment: ``GIMBALCTL_CONFIG`` (the file to read) and ``GIMBALCTL_PORT`` (the port);
+3. the file: ``path`` / ``GIMBALCTL_CONFIG`` if given, else ``./config/gimbal.toml`` if it exists;
+4. the built-in defaults below (``DEFAULTS``), equal to ``config/gimbal.toml`` (a test asserts it).
+
+A file need not set every key: keys it leaves out keep their built-in default (per axis too).
+Every error is a :class:`~gimbalctl.errors.ConfigError` whose message names the file, the key and the
+value and says what was expected: unknown keys, wrong types, duplicate ids, ``min_deg >= max_deg``,
+limits beyond the servo's physical range (position mode: the servo-space range, after direction and
+zero offset, must lie within one turn, ticks 0..4095 with 2048 = 0 deg; extended position: within
++-256 turns; tilt and roll may not be extended), velocity or acceleration beyond what the model can do,
+an unknown model, an unsupported baud rate.
+
+Joint space vs servo space: the joint angle is what the kinematics sees; the servo shaft angle is
+``direction * joint + zero`` (``GimbalKinematics.to_servo``). The servo-space limits that the bus writes
+to Min/Max Position Limit are derived here (:meth:`AxisConfig.servo_limits_deg`), but the conversion of
+goals is done only by the kinematics.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from gimbalctl.errors import ConfigError
+
+__all__ = [
+    "AXES", "MODELS", "ModelSpec", "AxisConfig", "GimbalConfig", "DEFAULTS", "SDK_BAUD_RATES",
+    "load_config", "default_config_path",
+]
+
+AXES = ("pan", "tilt", "roll")
+
+#: Baud rates that dynamixel-sdk 4.1.0 ``PortHandler.setBaudRate`` accepts (4.5M is refused).
+SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
+                  1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
+
+#: 1 Profile Velocity unit = 0.229 rpm = 1.374 deg/s; 1 Profile Acceleration unit = 214.577 rev/min^2
+#: = 21.4577 deg/s^2 (protocol2.md section 2.8).
+PROFILE_VELOCITY_UNIT_DPS = 0.229 * 360.0 / 60.0
+PROFILE_ACCEL_UNIT_DPS2 = 214.577 * 360.0 / 3600.0
+PROFILE_REGISTER_MAX = 32767
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What gimbalctl needs to know about one servo model."""
+
+    name: str
+    model_number: int            # Model Number (address 0), answered by ping
+    no_load_rpm: float           # e-manual specification (no load, nominal voltage)
+    velocity_limit_units: int    # Velocity Limit (44) factory value, 0.229 rpm units
+    operating_modes: tuple[int, ...]
+
+    @property
+    def max_velocity_dps(self) -> float:
+        """The fastest speed this model can be asked for: min(no-load speed, Velocity Limit)."""
+        return min(self.no_load_rpm * 6.0, self.velocity_limit_units * PROFILE_VELOCITY_UNIT_DPS)
+
+    @property
+    def max_accel_dps2(self) -> float:
+        """The largest Profile Acceleration the register can hold (32767 units)."""
+        return PROFILE_REGISTER_MAX * PROFILE_ACCEL_UNIT_DPS2
+
+
+# Sources: ROBOTIS e-manual specification tables. XM430-W350: no-load speed 46 rpm at 12.0 V, Model
+# Number 1020, Velocity Limit 200 (= 45.8 rpm; firmware 42+). XL430-W250: no-load speed 57 rpm at 11.1 V,
+# Model Number 1060, Velocity Limit 265. Operating modes: protocol2.md section 2.4.
+MODELS: dict[str, ModelSpec] = {
+    "XM430-W350": ModelSpec("XM430-W350", 1020, 46.0, 200, (0, 1, 3, 4, 5, 16)),
+    "XL430-W250": ModelSpec("XL430-W250", 1060, 57.0, 265, (1, 3, 4, 16)),
+}
+
+OPERATING_MODES = {"position": 3, "extended_position": 4}
+
+TICKS_PER_TURN = 4096
+#: Extended Position mode: Goal Position range +-1,048,575 ticks (+-256 turns).
+EXTENDED_LIMIT_TICKS = 1_048_575
+
+
+def _deg_to_ticks(servo_deg: float) -> float:
+    """Servo degrees (0 deg = tick 2048) to ticks, unrounded."""
+    return 2048.0 + servo_deg * TICKS_PER_TURN / 360.0
+
+
+# The built-in defaults; keep equal to config/gimbal.toml (tests/test_config.py asserts it).
+DEFAULTS: dict[str, Any] = {
+    "port": "sim://",
+    "baud": 1000000,
+    "control_rate_hz": 100.0,
+    "nominal_rate_dps": 57.29578,
+    "lock_warn_deg": 14.6,
+    "on_lock": "warn",
+    "on_exit": "hold",
+    "tracking_tolerance_deg": 5.0,
+    "stall_time_s": 0.5,
+    "stall_min_deg": 0.5,
+    "comm_retries": 2,
+    "axes": {
+        "pan": {"id": 1, "model": "XM430-W350", "direction": 1, "zero_deg": 0.0,
+                "min_deg": -720.0, "max_deg": 720.0, "max_velocity_dps": 240.0,
+                "max_accel_dps2": 573.0, "operating_mode": "extended_position"},
+        "tilt": {"id": 2, "model": "XM430-W350", "direction": 1, "zero_deg": 0.0,
+                 "min_deg": -120.0, "max_deg": 120.0, "max_velocity_dps": 240.0,
+                 "max_accel_dps2": 573.0, "operating_mode": "position"},
+        "roll": {"id": 3, "model": "XM430-W350", "direction": 1, "zero_deg": 0.0,
+                 "min_deg": -170.0, "max_deg": 170.0, "max_velocity_dps": 240.0,
+                 "max_accel_dps2": 573.0, "operating_mode": "position"},
+    },
+}
+
+# key -> (accepted python types, description of what is expected)
+_NUM = (int, float)
+_TOP_KEYS: dict[str, tuple[tuple[type, ...], str]] = {
+    "port": ((str,), "a port string: 'sim://[?bus=FILE&clock=virtual|wall]' or a device path"),
+    "baud": ((int,), f"an integer baud rate, one of {SDK_BAUD_RATES}"),
+    "control_rate_hz": (_NUM, "a number of cycles per second, 1 ... 1000"),
+    "nominal_rate_dps": (_NUM, "a positive orientation rate in deg/s"),
+    "lock_warn_deg": (_NUM, "an angle in degrees, 0 ... 90"),
+    "on_lock": ((str,), "one of 'warn', 'error', 'avoid'"),
+    "on_exit": ((str,), "one of 'hold', 'release'"),
+    "tracking_tolerance_deg": (_NUM, "a positive angle in degrees"),
+    "stall_time_s": (_NUM, "a positive time in seconds"),
+    "stall_min_deg": (_NUM, "a positive angle in degrees"),
+    "comm_retries": ((int,), "an integer number of retries, 0 ... 10"),
+    "axes": ((dict,), "a table [axes.pan], [axes.tilt], [axes.roll]"),
+}
+_AXIS_KEYS: dict[str, tuple[tuple[type, ...], str]] = {
+    "id": ((int,), "an integer servo id, 0 ... 252"),
+    "model": ((str,), f"one of {sorted(MODELS)}"),
+    "direction": ((int,), "+1 or -1"),
+    "zero_deg": (_NUM, "a finite servo angle in degrees (0 = tick 2048)"),
+    "min_deg": (_NUM, "a finite joint angle in degrees"),
+    "max_deg": (_NUM, "a finite joint angle in degrees"),
+    "max_velocity_dps": (_NUM, "a positive speed in deg/s"),
+    "max_accel_dps2": (_NUM, "a positive acceleration in deg/s^2"),
+    "operating_mode": ((str,), f"one of {sorted(OPERATING_MODES)}"),
+}
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """One axis of the gimbal (degrees, as in the file; radians through the GimbalConfig helpers)."""
+
+    name: str
+    id: int
+    model: str
+    direction: int
+    zero_deg: float
+    min_deg: float
+    max_deg: float
+    max_velocity_dps: float
+    max_accel_dps2: float
+    operating_mode: str
+
+    @property
+    def model_spec(self) -> ModelSpec:
+        return MODELS[self.model]
+
+    @property
+    def operating_mode_value(self) -> int:
+        """Operating Mode (address 11) value: 3 = position, 4 = extended position."""
+        return OPERATING_MODES[self.operating_mode]
+
+    def servo_limits_deg(self) -> tuple[float, float]:
+        """(low, high) servo shaft angles in degrees (0 = tick 2048) spanned by the joint limits."""
+        a = self.direction * self.min_deg + self.zero_deg
+        b = self.direction * self.max_deg + self.zero_deg
+        return (min(a, b), max(a, b))
+
+    def servo_limits_ticks(self) -> tuple[int, int]:
+        """(low, high) servo-space limits in ticks, rounded inwards (what Min/Max Position Limit get)."""
+        lo, hi = self.servo_limits_deg()
+        return (math.ceil(_deg_to_ticks(lo) - 1e-9), math.floor(_deg_to_ticks(hi) + 1e-9))
+
+
+@dataclass(frozen=True)
+class GimbalConfig:
+    """The whole gimbal. ``axes`` is ordered pan, tilt, roll. Angles in degrees; helpers give radians."""
+
+    source: Path | None
+    port: str
+    baud: int
+    axes: dict[str, AxisConfig]
+    control_rate_hz: float
+    nominal_rate_dps: float
+    lock_warn_deg: float
+    on_lock: str
+    on_exit: str
+    tracking_tolerance_deg: float
+    stall_time_s: float
+    stall_min_deg: float
+    comm_retries: int
+    raw: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # -- helpers in radians ------------------------------------------------------------------------
+    @property
+    def axis_list(self) -> list[AxisConfig]:
+        return [self.axes[name] for name in AXES]
+
+    @property
+    def ids(self) -> list[int]:
+        return [a.id for a in self.axis_list]
+
+    @property
+    def lock_warn_rad(self) -> float:
+        return math.radians(self.lock_warn_deg)
+
+    @property
+    def tracking_tolerance_rad(self) -> float:
+        return math.radians(self.tracking_tolerance_deg)
+
+    def lower_rad(self) -> np.ndarray:
+        return np.radians([a.min_deg for a in self.axis_list])
+
+    def upper_rad(self) -> np.ndarray:
+        return np.radians([a.max_deg for a in self.axis_list])
+
+    def max_velocity_rad_s(self) -> np.ndarray:
+        """(3,) joint speed limits in rad/s, [pan, tilt, roll]."""
+        return np.radians([a.max_velocity_dps for a in self.axis_list])
+
+    def max_accel_rad_s2(self) -> np.ndarray:
+        """(3,) joint acceleration limits in rad/s^2, [pan, tilt, roll]."""
+        return np.radians([a.max_accel_dps2 for a in self.axis_list])
+
+    def kinematics(self):
+        """The GimbalKinematics of this gimbal: directions, zero offsets and joint limits."""
+        from gimbalctl.kinematics import GimbalKinematics
+
+        return GimbalKinematics(
+            signs=tuple(a.direction for a in self.axis_list),
+            zero_offsets_rad=tuple(math.radians(a.zero_deg) for a in self.axis_list),
+            lower_rad=tuple(self.lower_rad()),
+            upper_rad=tuple(self.upper_rad()),
+        )
+
+    def replace(self, **changes) -> "GimbalConfig":
+        """A copy with some top-level fields changed (no re-validation of the axes)."""
+        from dataclasses import replace as _replace
+
+        return _replace(self, **changes)
+
+
+def default_config_path(cwd: Path | None = None) -> Path | None:
+    """``./config/gimbal.toml`` if it exists (relative to ``cwd``), else None."""
+    p = Path(cwd or Path.cwd()) / "config" / "gimbal.toml"
+    return p if p.is_file() else None
+
+
+def load_config(path: str | os.PathLike | None = None, *, port: str | None = None,
+                baud: int | None = None, env: Mapping[str, str] = os.environ) -> GimbalConfig:
+    """Load and validate the gimbal configuration with the module's precedence.
+
+    ``path``: explicit file (a CLI ``--config``); else ``env["GIMBALCTL_CONFIG"]``; else
+    ``./config/gimbal.toml`` if present; else the built-in defaults only.
+    ``port``: explicit port; else ``env["GIMBALCTL_PORT"]``; else the file; else ``"sim://"``.
+    ``baud``: explicit baud; else the file; else 1 000 000.
+    """
+    source: Path | None
+    origin: str
+    if path is not None:
+        source, origin = Path(path), "argument"
+    elif env.get("GIMBALCTL_CONFIG"):
+        source, origin = Path(env["GIMBALCTL_CONFIG"]), "GIMBALCTL_CONFIG"
+    else:
+        source, origin = default_config_path(), "default"
+
+    data = copy.deepcopy(DEFAULTS)
+    where = str(source) if source is not None else "<built-in defaults>"
+    if source is not None:
+        try:
+            with open(source, "rb") as fh:
+                file_data = tomllib.load(fh)
+        except FileNotFoundError:
+            via = "" if origin == "argument" else f" (from {origin})"
+            raise ConfigError(f"{source}: configuration file not found{via}; expected a TOML file "
+                              f"such as config/gimbal.toml") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+        _merge(data, file_data, where)
+
+    overrides: list[tuple[str, Any, str]] = []
+    if port is not None:
+        overrides.append(("port", port, "argument port"))
+    elif env.get("GIMBALCTL_PORT"):
+        overrides.append(("port", env["GIMBALCTL_PORT"], "environment GIMBALCTL_PORT"))
+    if baud is not None:
+        overrides.append(("baud", baud, "argument baud"))
+    for key, value, who in overrides:
+        _check_type(f"{who}", key, value, _TOP_KEYS[key])
+        data[key] = value
+
+    return _build(data, where, source)
+
+
+# -- validation ------------------------------------------------------------------------------------
+
+def _fmt(value: Any) -> str:
+    return repr(value)
+
+
+def _check_type(where: str, key: str, value: Any, spec: tuple[tuple[type, ...], str]) -> None:
+    types, expected = spec
+    # bool is an int subclass: refuse it for numeric keys.
+    if isinstance(value, bool) or not isinstance(value, types):
+        raise ConfigError(f"{where}: key {key!r} = {_fmt(value)} ({type(value).__name__}): "
+                          f"expected {expected}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{where}: key {key!r} = {_fmt(value)}: expected a finite number; {expected}")
+
+
+def _merge(data: dict, file_data: dict, where: str) -> None:
+    for key, value in file_data.items():
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{where}: unknown key {key!r} = {_fmt(value)}; expected one of "
+                              f"{sorted(_TOP_KEYS)}")
+        _check_type(where, key, value, _TOP_KEYS[key])
+        if key != "axes":
+            data[key] = value
+            continue
+        for axis, table in value.items():
+            if axis not in AXES:
+                raise ConfigError(f"{where}: unknown axis table 'axes.{axis}'; expected the axes "
+                                  f"{list(AXES)}")
+            if not isinstance(table, dict):
+                raise ConfigError(f"{where}: key 'axes.{axis}' = {_fmt(table)}: expected a table of "
+                                  f"{sorted(_AXIS_KEYS)}")
+            for k, v in table.items():
+                full = f"axes.{axis}.{k}"
+                if k not in _AXIS_KEYS:
+                    raise ConfigError(f"{where}: unknown key {full!r} = {_fmt(v)}; expected one of "
+                                      f"{sorted(_AXIS_KEYS)}")
+                _check_type(where, full, v, _AXIS_KEYS[k])
+                data["axes"][axis][k] = v
+
+
+def _bad(where: str, key: str, value: Any, expected: str) -> ConfigError:
+    return ConfigError(f"{where}: key {key!r} = {_fmt(value)}: expected {expected}")
+
+
+def _build(data: dict, where: str, source: Path | None) -> GimbalConfig:
+    for key in _TOP_KEYS:
+        if key != "axes":
+            _check_type(where, key, data[key], _TOP_KEYS[key])
+    if data["baud"] not in SDK_BAUD_RATES:
+        raise _bad(where, "baud", data["baud"], f"one of the dynamixel-sdk baud rates {SDK_BAUD_RATES}")
+    if not (1.0 <= data["control_rate_hz"] <= 1000.0):
+        raise _bad(where, "control_rate_hz", data["control_rate_hz"], "1 ... 1000 Hz")
+    if not data["nominal_rate_dps"] > 0:
+        raise _bad(where, "nominal_rate_dps", data["nominal_rate_dps"], "a positive rate in deg/s")
+    if not (0.0 <= data["lock_warn_deg"] <= 90.0):
+        raise _bad(where, "lock_warn_deg", data["lock_warn_deg"], "an angle 0 ... 90 degrees")
+    if data["on_lock"] not in ("warn", "error", "avoid"):
+        raise _bad(where, "on_lock", data["on_lock"], "one of 'warn', 'error', 'avoid'")
+    if data["on_exit"] not in ("hold", "release"):
+        raise _bad(where, "on_exit", data["on_exit"], "one of 'hold', 'release'")
+    for key in ("tracking_tolerance_deg", "stall_time_s", "stall_min_deg"):
+        if not data[key] > 0:
+            raise _bad(where, key, data[key], "a positive number")
+    if not (0 <= data["comm_retries"] <= 10):
+        raise _bad(where, "comm_retries", data["comm_retries"], "0 ... 10")
+    if not data["port"].strip():
+        raise _bad(where, "port", data["port"], _TOP_KEYS["port"][1])
+
+    axes: dict[str, AxisConfig] = {}
+    seen_ids: dict[int, str] = {}
+    for name in AXES:
+        ax = data["axes"][name]
+        for k in _AXIS_KEYS:
+            _check_type(where, f"axes.{name}.{k}", ax[k], _AXIS_KEYS[k])
+        axes[name] = _build_axis(name, ax, where)
+        if axes[name].id in seen_ids:
+            raise ConfigError(f"{where}: key 'axes.{name}.id' = {axes[name].id}: duplicate id, "
+                              f"already used by axis {seen_ids[axes[name].id]!r}; expected a unique id "
+                              f"per axis")
+        seen_ids[axes[name].id] = name
+
+    return GimbalConfig(
+        source=source, port=data["port"], baud=data["baud"], axes=axes,
+        control_rate_hz=float(data["control_rate_hz"]), nominal_rate_dps=float(data["nominal_rate_dps"]),
+        lock_warn_deg=float(data["lock_warn_deg"]), on_lock=data["on_lock"], on_exit=data["on_exit"],
+        tracking_tolerance_deg=float(data["tracking_tolerance_deg"]),
+        stall_time_s=float(data["stall_time_s"]), stall_min_deg=float(data["stall_min_deg"]),
+        comm_retries=int(data["comm_retries"]), raw=data,
+    )
+
+
+def _build_axis(name: str, ax: dict, where: str) -> AxisConfig:
+    k = f"axes.{name}"
+    if not 0 <= ax["id"] <= 252:
+        raise _bad(where, f"{k}.id", ax["id"], "a servo id 0 ... 252")
+    if ax["model"] not in MODELS:
+        raise _bad(where, f"{k}.model", ax["model"], f"a known model, one of {sorted(MODELS)}")
+    spec = MODELS[ax["model"]]
+    if ax["direction"] not in (1, -1):
+        raise _bad(where, f"{k}.direction", ax["direction"], "+1 or -1")
+    if ax["operating_mode"] not in OPERATING_MODES:
+        raise _bad(where, f"{k}.operating_mode", ax["operating_mode"],
+                   f"one of {sorted(OPERATING_MODES)}")
+    if ax["operating_mode"] == "extended_position" and name != "pan":
+        raise _bad(where, f"{k}.operating_mode", ax["operating_mode"],
+                   "'position' (only pan may use 'extended_position': the tilt and roll travel is "
+                   "bounded within one turn)")
+    if OPERATING_MODES[ax["operating_mode"]] not in spec.operating_modes:
+        raise _bad(where, f"{k}.operating_mode", ax["operating_mode"],
+                   f"a mode the {spec.name} supports")
+    if not ax["min_deg"] < ax["max_deg"]:
+        raise ConfigError(f"{where}: key '{k}.min_deg' = {ax['min_deg']!r} is not below "
+                          f"'{k}.max_deg' = {ax['max_deg']!r}: expected min_deg < max_deg")
+    vmax = spec.max_velocity_dps
+    if not 0 < ax["max_velocity_dps"] <= vmax:
+        raise _bad(where, f"{k}.max_velocity_dps", ax["max_velocity_dps"],
+                   f"0 < speed <= {vmax:.1f} deg/s (what a {spec.name} can do: {spec.no_load_rpm:g} "
+                   f"rpm no-load, Velocity Limit {spec.velocity_limit_units} x 0.229 rpm)")
+    amax = spec.max_accel_dps2
+    if not 0 < ax["max_accel_dps2"] <= amax:
+        raise _bad(where, f"{k}.max_accel_dps2", ax["max_accel_dps2"],
+                   f"0 < acceleration <= {amax:.0f} deg/s^2 (Profile Acceleration register maximum "
+                   f"{PROFILE_REGISTER_MAX} x 214.577 rev/min^2)")
+    axis = AxisConfig(name=name, id=ax["id"], model=ax["model"], direction=ax["direction"],
+                      zero_deg=float(ax["zero_deg"]), min_deg=float(ax["min_deg"]),
+                      max_deg=float(ax["max_deg"]), max_velocity_dps=float(ax["max_velocity_dps"]),
+                      max_accel_dps2=float(ax["max_accel_dps2"]), operating_mode=ax["operating_mode"])
+    lo, hi = axis.servo_limits_deg()
+    lo_t, hi_t = _deg_to_ticks(lo), _deg_to_ticks(hi)
+    if axis.operating_mode == "position":
+        if lo_t < -1e-6 or hi_t > 4095 + 1e-6:
+            raise ConfigError(
+                f"{where}: keys '{k}.min_deg' = {ax['min_deg']!r} / '{k}.max_deg' = {ax['max_deg']!r} "
+                f"(with direction {axis.direction:+d}, zero_deg {axis.zero_deg!r}) give servo angles "
+                f"{lo:.2f} ... {hi:.2f} deg = ticks {lo_t:.0f} ... {hi_t:.0f}: expected the servo range "
+                f"to fit in one turn, ticks 0 ... 4095 = -180.00 ... +179.91 deg, in 'position' mode "
+                f"(use 'extended_position' for multi-turn pan)")
+    else:
+        if lo_t < -EXTENDED_LIMIT_TICKS or hi_t > EXTENDED_LIMIT_TICKS:
+            raise ConfigError(
+                f"{where}: keys '{k}.min_deg' = {ax['min_deg']!r} / '{k}.max_deg' = {ax['max_deg']!r} "
+                f"give ticks {lo_t:.0f} ... {hi_t:.0f}: expected within +-{EXTENDED_LIMIT_TICKS} ticks "
+                f"(+-256 turns) in 'extended_position' mode")
+    return axis
