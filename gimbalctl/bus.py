@@ -1,0 +1,635 @@
+"""ServoBus: the one module that sees dynamixel-sdk status codes, error bytes and control-table ticks.
+
+Everything above it sees servo-space radians (one shaft angle per servo; axis directions and zero
+offsets are applied only by ``GimbalKinematics.to_servo`` / ``from_servo``) and typed exceptions.
+
+Lifecycle::
+
+    with ServoBus(config) as bus:      # open the port (ports.open_port), ping + model check, configure
+        bus.write_goals(servo_rad)     # GroupSyncWrite of Goal Position (guarded against the limits)
+        state = bus.read_state()       # position, velocity, current/load, Hardware Error Status
+
+Connect = ping every configured id and check its Model Number (``ServoModelMismatch``; no answer ->
+``CommTimeoutError`` suggesting ``gimbalctl scan``), then configure each servo: torque off, Operating
+Mode, Drive Mode (0: normal direction, velocity-based profile; directions are the kinematics' job),
+Min/Max Position Limit (the configured joint limits mapped to servo space), Return Delay Time 0,
+Profile Velocity / Acceleration from ``max_velocity_dps`` / ``max_accel_dps2``, the cycle's read map,
+then torque on; every written item is read back and compared.
+
+The cycle read. Group reads discard each reply's error byte, so the alert bit is invisible there; the
+cycle therefore reads Hardware Error Status (70) itself. Strategy, chosen at connect and reported by
+:attr:`ServoBus.read_strategy`:
+
+* ``"indirect"``: Indirect Address 1..11 are mapped onto HES (70) and 126..135 (Present Current/Load,
+  Velocity, Position), so one (fast) sync read of 11 bytes at Indirect Data 1 (224) returns everything;
+* ``"direct"`` (fallback when the indirect map does not read back): one sync read of 10 contiguous
+  bytes at 126 plus one of 1 byte at 70.
+
+Each group read uses Fast Sync Read (0x8A, one reply packet) when the servos answer it, tried once at
+connect, else the normal Sync Read.
+
+Failures. Every SDK call is retried ``config.comm_retries`` times, then raises, chained with ``from``:
+``CommTimeoutError`` (also a ``TimeoutError``) for no reply, ``CorruptPacketError`` for a bad CRC or a
+truncated reply, ``CommError`` otherwise, ``ServoFaultError`` when the servo answers with an error number
+(e.g. Data Limit 0x06), ``ServoHardwareError`` (decoded bits) when Hardware Error Status is non-zero.
+The SDK port's ``is_using`` flag is cleared after every call, whatever happened, so one exception can
+never leave the port stuck in ``COMM_PORT_BUSY``.
+
+Packet timeout: see :mod:`gimbalctl.ports` (``DeliberateTimeout``); ``packet_timeout_ms`` overrides the
+backend's margin.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+import dynamixel_sdk as sdk
+
+from gimbalctl.config import AXES, MODELS, PROFILE_ACCEL_UNIT_DPS2, PROFILE_VELOCITY_UNIT_DPS, GimbalConfig
+from gimbalctl.errors import (CommError, CommTimeoutError, CorruptPacketError, PortOpenError,
+                              ServoFaultError, ServoHardwareError, ServoModelMismatch)
+from gimbalctl.ports import OpenedPort, open_port
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ServoBus", "BusState", "CONTROL_TABLE", "HARDWARE_ERROR_BITS", "decode_hardware_error",
+           "ticks_to_rad", "rad_to_ticks", "TICKS_PER_TURN", "CENTER_TICKS"]
+
+TICKS_PER_TURN = 4096
+CENTER_TICKS = 2048
+RAD_PER_TICK = 2.0 * math.pi / TICKS_PER_TURN
+VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0   # Present Velocity: 0.229 rpm
+
+#: name -> (address, size in bytes, signed). X-series (XM430-W350, XL430-W250), protocol2.md section 2.1.
+CONTROL_TABLE: dict[str, tuple[int, int, bool]] = {
+    "Model Number": (0, 2, False),
+    "Firmware Version": (6, 1, False),
+    "ID": (7, 1, False),
+    "Baud Rate": (8, 1, False),
+    "Return Delay Time": (9, 1, False),
+    "Drive Mode": (10, 1, False),
+    "Operating Mode": (11, 1, False),
+    "Homing Offset": (20, 4, True),
+    "Velocity Limit": (44, 4, False),
+    "Max Position Limit": (48, 4, False),
+    "Min Position Limit": (52, 4, False),
+    "Shutdown": (63, 1, False),
+    "Torque Enable": (64, 1, False),
+    "LED": (65, 1, False),
+    "Status Return Level": (68, 1, False),
+    "Hardware Error Status": (70, 1, False),
+    "Bus Watchdog": (98, 1, False),
+    "Profile Acceleration": (108, 4, False),
+    "Profile Velocity": (112, 4, False),
+    "Goal Position": (116, 4, True),
+    "Moving": (122, 1, False),
+    "Moving Status": (123, 1, False),
+    "Present Current": (126, 2, True),
+    "Present Velocity": (128, 4, True),
+    "Present Position": (132, 4, True),
+    "Present Input Voltage": (144, 2, False),
+    "Present Temperature": (146, 1, False),
+    "Indirect Address 1": (168, 2, False),
+    "Indirect Data 1": (224, 1, False),
+}
+
+HARDWARE_ERROR_BITS = {0x01: "input_voltage", 0x04: "overheating", 0x08: "encoder",
+                       0x10: "electrical_shock", 0x20: "overload"}
+_HES_TEXT = {"input_voltage": "Input Voltage", "overheating": "Overheating", "encoder": "Motor Encoder",
+             "electrical_shock": "Electrical Shock", "overload": "Overload"}
+
+_STATUS_ERRORS = {1: "Result Fail", 2: "Instruction Error", 3: "CRC Error", 4: "Data Range Error",
+                  5: "Data Length Error", 6: "Data Limit Error", 7: "Access Error"}
+
+# Cycle read map: HES (70) + Present Current/Load (126..127), Velocity (128..131), Position (132..135).
+_CYCLE_SOURCES = [70] + list(range(126, 136))
+_INDIRECT_ADDR_1 = 168
+_INDIRECT_DATA_1 = 224
+
+
+def decode_hardware_error(status: int) -> tuple[str, ...]:
+    """Hardware Error Status bits -> names, e.g. 0x24 -> ("overheating", "overload")."""
+    return tuple(name for bit, name in HARDWARE_ERROR_BITS.items() if status & bit)
+
+
+def ticks_to_rad(ticks):
+    """Servo ticks -> servo shaft radians: 2048 = 0 rad, 4096 ticks a turn, multi-turn continuous."""
+    return (np.asarray(ticks, dtype=float) - CENTER_TICKS) * RAD_PER_TICK
+
+
+def rad_to_ticks(servo_rad):
+    """Servo shaft radians -> nearest integer ticks (2048 = 0 rad); inverse of :func:`ticks_to_rad`."""
+    return np.rint(np.asarray(servo_rad, dtype=float) / RAD_PER_TICK + CENTER_TICKS).astype(np.int64)
+
+
+def _to_signed(value: int, size: int) -> int:
+    bits = 8 * size
+    value &= (1 << bits) - 1
+    return value - (1 << bits) if value >= 1 << (bits - 1) else value
+
+
+def _le_bytes(value: int, size: int) -> list[int]:
+    value &= (1 << (8 * size)) - 1
+    return [(value >> (8 * i)) & 0xFF for i in range(size)]
+
+
+@dataclass(frozen=True)
+class BusState:
+    """One cycle's read, arrays (3,) in config axis order [pan, tilt, roll], servo space.
+
+    ``position_rad`` / ``velocity_rad_s`` are servo shaft quantities (apply kinematics.from_servo for joints);
+    ``current_raw`` is Present Current (XM, 2.69 mA units) or Present Load (XL, 0.1 %);
+    ``hardware_error`` the Hardware Error Status bytes; ``t_s`` the clock time of the read.
+    """
+
+    position_ticks: np.ndarray
+    position_rad: np.ndarray
+    velocity_rad_s: np.ndarray
+    current_raw: np.ndarray
+    hardware_error: np.ndarray
+    t_s: float
+
+
+class ServoBus:
+    """The gimbal's servo bus. Construct, then ``open()`` (or use as a context manager).
+
+    ``config``: the GimbalConfig (ids, models, modes, limits). ``port`` / ``baud`` override the config's.
+    ``packet_timeout_ms``: the margin added to each packet's transfer time (None: the backend's choice,
+    see gimbalctl.ports). ``retries``: extra attempts per transaction (None: ``config.comm_retries``).
+    ``configure``: write the configuration on connect (False: only ping and check models).
+    """
+
+    def __init__(self, config: GimbalConfig, *, port: str | None = None, baud: int | None = None,
+                 packet_timeout_ms: float | None = None, retries: int | None = None,
+                 configure: bool = True, fast_read: bool | None = None):
+        self.config = config
+        self.port_name = port if port is not None else config.port
+        self.baud = baud if baud is not None else config.baud
+        self.packet_timeout_ms = packet_timeout_ms
+        self.retries = config.comm_retries if retries is None else int(retries)
+        self._configure = configure
+        self._fast_pref = fast_read
+        self.opened: OpenedPort | None = None
+        self.handler = None
+        self.packet = sdk.PacketHandler(2.0)
+        self.axes = config.axis_list
+        self.ids = [a.id for a in self.axes]
+        self._axis_of = {a.id: a.name for a in self.axes}
+        self.read_strategy: str | None = None
+        self.fast_sync_read: bool = False
+        self._sync_write = None
+        self._reads: list[tuple[Any, int, int]] = []
+        self._closed = False
+        lim = [a.servo_limits_ticks() for a in self.axes]
+        self.servo_lower_ticks = np.array([lo for lo, _ in lim], dtype=np.int64)
+        self.servo_upper_ticks = np.array([hi for _, hi in lim], dtype=np.int64)
+        self.stats = {"retries": 0, "transactions": 0}
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+    @property
+    def clock(self):
+        return self.opened.clock if self.opened else None
+
+    @property
+    def sim_bus(self):
+        return self.opened.sim_bus if self.opened else None
+
+    def open(self) -> "ServoBus":
+        """Open the port, check the latency timer, ping and check models, configure (if asked)."""
+        if self.opened is not None:
+            return self
+        self._closed = False
+        self.opened = open_port(self.port_name, self.baud, self.config)
+        self.handler = self.opened.handler
+        if self.packet_timeout_ms is not None:
+            self.handler.timeout_margin_ms = float(self.packet_timeout_ms)
+        self._check_latency_timer()
+        try:
+            self.connect()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _check_latency_timer(self) -> None:
+        lt = self.opened.latency_timer_ms
+        dev = self.opened.device
+        if lt is not None and lt > 1:
+            import os
+
+            tty = os.path.basename(os.path.realpath(dev))
+            msg = (f"{dev}: USB-serial latency timer is {lt} ms (every read waits for it: at most "
+                   f"{1000 / lt:.1f} transactions/s). Fix: `echo 1 | sudo tee /sys/bus/usb-serial/devices/"
+                   f"{tty}/latency_timer`, or permanently a udev rule: ACTION==\"add\", "
+                   f"SUBSYSTEM==\"usb-serial\", DRIVER==\"ftdi_sio\", ATTR{{latency_timer}}=\"1\"")
+            log.warning(msg)
+            warnings.warn(msg, UserWarning, stacklevel=3)
+
+    def close(self) -> None:
+        """Close the port (torque is left as it is: the controller decides). Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.opened is not None:
+            try:
+                self.opened.close()
+            finally:
+                self.opened = None
+                self.handler = None
+
+    def __enter__(self) -> "ServoBus":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):  # pragma: no cover - best effort
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # -- the guarded SDK call ----------------------------------------------------------------------
+    def _require_open(self) -> None:
+        if self.handler is None:
+            raise CommError(f"bus on {self.port_name!r} is not open")
+
+    def _call(self, what: str, fn: Callable[[], Any], *, dxl_id: int | None = None,
+              result_index: int | None = None, error_index: int | None = None):
+        """Run an SDK call with bounded retries; map status codes to typed exceptions.
+
+        ``fn`` returns the SDK tuple (or a bare result code); ``result_index`` / ``error_index`` say
+        where the comm result and the error byte are. Always clears ``handler.is_using``.
+        """
+        self._require_open()
+        attempts = 1 + self.retries
+        last_result = None
+        for attempt in range(attempts):
+            self.stats["transactions"] += 1
+            try:
+                out = fn()
+            except Exception as exc:
+                self.handler.is_using = False
+                raise CommError(f"{what}: dynamixel-sdk raised {type(exc).__name__}: {exc}") from exc
+            finally:
+                self.handler.is_using = False
+            if result_index is None:
+                result, error = out, 0
+            else:
+                result = out[result_index]
+                error = out[error_index] if error_index is not None else 0
+            if result == sdk.COMM_SUCCESS:
+                self._check_error_byte(what, error, dxl_id)
+                return out
+            last_result = result
+            if attempt + 1 < attempts:
+                self.stats["retries"] += 1
+                log.debug("%s: %s, retry %d/%d", what, self.packet.getTxRxResult(result), attempt + 1,
+                          self.retries)
+        self._raise_comm(what, last_result, dxl_id, attempts)
+
+    def _raise_comm(self, what: str, result: int, dxl_id: int | None, attempts: int):
+        text = self.packet.getTxRxResult(result)
+        who = f" (axis {self._axis_of[dxl_id]!r}, id {dxl_id})" if dxl_id in self._axis_of else (
+            f" (id {dxl_id})" if dxl_id is not None else "")
+        cause = CommError(f"dynamixel-sdk result {result}: {text}")
+        tail = f" after {attempts} attempt(s) on {self.port_name} at {self.baud} bps"
+        if result == sdk.COMM_RX_TIMEOUT:
+            raise CommTimeoutError(f"{what}{who}: no reply{tail}; is the servo powered, on this bus, "
+                                   f"at this baud? (`gimbalctl scan` lists what answers)") from cause
+        if result == sdk.COMM_RX_CORRUPT:
+            raise CorruptPacketError(f"{what}{who}: corrupt or truncated reply{tail}") from cause
+        raise CommError(f"{what}{who}: {text}{tail}") from cause
+
+    def _check_error_byte(self, what: str, error: int, dxl_id: int | None) -> None:
+        if not error:
+            return
+        number = error & 0x7F
+        if error & 0x80:
+            log.info("%s: alert bit set (Hardware Error Status non-zero) on id %s", what, dxl_id)
+        if number:
+            axis = self._axis_of.get(dxl_id)
+            raise ServoFaultError(f"{what} (axis {axis!r}, id {dxl_id}): the servo answered "
+                                  f"{_STATUS_ERRORS.get(number, 'error')} 0x{number:02X}",
+                                  axis=axis, servo_id=dxl_id)
+
+    # -- single-item access ------------------------------------------------------------------------
+    def ping(self, dxl_id: int) -> int:
+        """Ping one id; returns its Model Number."""
+        model, _, _ = self._call(f"ping id {dxl_id}", lambda: self.packet.ping(self.handler, dxl_id),
+                                 dxl_id=dxl_id, result_index=1, error_index=2)
+        return int(model)
+
+    def scan(self, ids: Iterable[int] = range(0, 253), *, timeout_ms: float = 3.0) -> dict[int, int]:
+        """Ping each id in ``ids`` once with a short timeout; returns {id: model number} of those that answer."""
+        self._require_open()
+        found: dict[int, int] = {}
+        saved, saved_retries = self.handler.timeout_margin_ms, self.retries
+        self.handler.timeout_margin_ms, self.retries = timeout_ms, 0
+        try:
+            for i in ids:
+                try:
+                    found[i] = self.ping(i)
+                except CommError:
+                    pass
+        finally:
+            self.handler.timeout_margin_ms, self.retries = saved, saved_retries
+        return found
+
+    def read(self, dxl_id: int, item: str | int, size: int | None = None) -> int:
+        """Read one control-table item by name (decoded, signed where signed) or by (address, size)."""
+        addr, size, signed = self._item(item, size)
+        fn = {1: self.packet.read1ByteTxRx, 2: self.packet.read2ByteTxRx, 4: self.packet.read4ByteTxRx}[size]
+        value, _, _ = self._call(f"read {item!r}", lambda: fn(self.handler, dxl_id, addr),
+                                 dxl_id=dxl_id, result_index=1, error_index=2)
+        return _to_signed(value, size) if signed else int(value)
+
+    def write(self, dxl_id: int, item: str | int, value: int, size: int | None = None) -> None:
+        """Write one control-table item (with a status reply, retried on a comm failure)."""
+        addr, size, _ = self._item(item, size)
+        fn = {1: self.packet.write1ByteTxRx, 2: self.packet.write2ByteTxRx,
+              4: self.packet.write4ByteTxRx}[size]
+        raw = int(value) & ((1 << (8 * size)) - 1)
+        self._call(f"write {item!r} = {value}", lambda: fn(self.handler, dxl_id, addr, raw),
+                   dxl_id=dxl_id, result_index=0, error_index=1)
+
+    @staticmethod
+    def _item(item: str | int, size: int | None) -> tuple[int, int, bool]:
+        if isinstance(item, str):
+            if item not in CONTROL_TABLE:
+                raise KeyError(f"unknown control-table item {item!r}; known: {sorted(CONTROL_TABLE)}")
+            return CONTROL_TABLE[item]
+        if size not in (1, 2, 4):
+            raise ValueError(f"address {item}: size {size!r}, expected 1, 2 or 4")
+        return int(item), size, False
+
+    # -- connect and configure ---------------------------------------------------------------------
+    def connect(self) -> None:
+        """Ping each configured id, check its model number, and (unless configure=False) configure it."""
+        for ax in self.axes:
+            try:
+                model = self.ping(ax.id)
+            except CommTimeoutError as exc:
+                raise CommTimeoutError(
+                    f"axis {ax.name!r}: servo id {ax.id} does not answer on {self.port_name} at "
+                    f"{self.baud} bps; check power, wiring, id and baud rate (`gimbalctl scan` lists "
+                    f"what answers)") from exc
+            expected = MODELS[ax.model].model_number
+            if model != expected:
+                found = next((m.name for m in MODELS.values() if m.model_number == model), "unknown model")
+                raise ServoModelMismatch(
+                    f"axis {ax.name!r}: servo id {ax.id} is model number {model} ({found}); expected "
+                    f"{expected} ({ax.model}) as configured")
+        if self._configure:
+            self.configure()
+        else:
+            self._setup_groups(indirect=False)
+
+    def hardware_error_status(self, dxl_id: int) -> int:
+        return self.read(dxl_id, "Hardware Error Status")
+
+    def raise_if_hardware_error(self, dxl_id: int, status: int | None = None) -> None:
+        """Raise ServoHardwareError (decoded bits, axis named) if Hardware Error Status is non-zero."""
+        if status is None:
+            status = self.hardware_error_status(dxl_id)
+        if status:
+            axis = self._axis_of.get(dxl_id)
+            bits = decode_hardware_error(status)
+            text = ", ".join(_HES_TEXT[b] for b in bits) or "unknown bits"
+            raise ServoHardwareError(
+                f"axis {axis!r} (servo id {dxl_id}): hardware error 0x{status:02X} ({text}); torque is "
+                f"off until the servo is rebooted (`gimbalctl reboot {axis}`)",
+                axis=axis, servo_id=dxl_id, status=status, bits=bits)
+
+    def configure(self) -> None:
+        """Write (and read back) each servo's configuration and the cycle read map; torque on at the end."""
+        for ax in self.axes:
+            self.configure_axis(ax.name, torque_on=False)
+        indirect = all(self._setup_indirect(ax) for ax in self.axes)
+        for ax in self.axes:
+            self._torque_on_at_present(ax)
+        self._setup_groups(indirect=indirect)
+
+    def _axis(self, name_or_id) -> Any:
+        for ax in self.axes:
+            if name_or_id in (ax.name, ax.id):
+                return ax
+        raise KeyError(f"unknown axis {name_or_id!r}; expected one of {[a.name for a in self.axes]}")
+
+    def configure_axis(self, axis, *, torque_on: bool = True) -> None:
+        """Configure one axis: torque off, EEPROM items, profile; read back; optionally torque on."""
+        ax = self._axis(axis)
+        self.raise_if_hardware_error(ax.id)
+        spec = MODELS[ax.model]
+        lo, hi = ax.servo_limits_ticks()
+        pv = min(int(round(ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)), spec.velocity_limit_units)
+        pa = max(1, min(32767, int(round(ax.max_accel_dps2 / PROFILE_ACCEL_UNIT_DPS2))))
+        self.write(ax.id, "Torque Enable", 0)
+        eeprom = [("Operating Mode", ax.operating_mode_value), ("Drive Mode", 0), ("Return Delay Time", 0)]
+        if ax.operating_mode == "position":
+            eeprom += [("Max Position Limit", hi), ("Min Position Limit", lo)]
+        for name, value in eeprom:
+            self.write(ax.id, name, value)
+        # Profile after the mode: a mode change resets Profile Velocity/Acceleration to 0.
+        ram = [("Profile Acceleration", pa), ("Profile Velocity", pv)]
+        for name, value in ram:
+            self.write(ax.id, name, value)
+        for name, value in eeprom + ram:
+            got = self.read(ax.id, name)
+            if got != value:
+                raise CommError(f"axis {ax.name!r} (servo id {ax.id}): {name} reads back {got} after "
+                                f"writing {value}")
+        if self.read_strategy == "indirect":
+            self._setup_indirect(ax)
+        if torque_on:
+            self._torque_on_at_present(ax)
+
+    def _torque_on_at_present(self, ax) -> None:
+        # A goal of the present position first, so nothing jumps when torque comes on.
+        present = self.read(ax.id, "Present Position")
+        lo, hi = ax.servo_limits_ticks()
+        goal = int(np.clip(present, lo, hi))
+        if goal != present:
+            log.warning("axis %r: present position %d ticks outside the limits %d ... %d; first goal %d",
+                        ax.name, present, lo, hi, goal)
+        self.write(ax.id, "Goal Position", goal)
+        self.write(ax.id, "Torque Enable", 1)
+        if self.read(ax.id, "Torque Enable") != 1:
+            raise CommError(f"axis {ax.name!r} (servo id {ax.id}): Torque Enable reads back 0 after "
+                            f"writing 1")
+
+    def _setup_indirect(self, ax) -> bool:
+        """Map Indirect Address 1..11 onto HES + present current/velocity/position; True if it reads back."""
+        try:
+            for k, src in enumerate(_CYCLE_SOURCES):
+                self.write(ax.id, _INDIRECT_ADDR_1 + 2 * k, src, size=2)
+            for k, src in enumerate(_CYCLE_SOURCES):
+                if self.read(ax.id, _INDIRECT_ADDR_1 + 2 * k, size=2) != src:
+                    return False
+            # The mapped bytes must mirror the sources.
+            pos_direct = self.read(ax.id, "Present Position")
+            pos_ind = self.read(ax.id, _INDIRECT_DATA_1 + 7, size=4)
+            if abs(_to_signed(pos_ind, 4) - pos_direct) > 64:
+                return False
+            return True
+        except (ServoFaultError, CommError) as exc:
+            log.info("indirect addressing not available (%s); using direct reads", exc)
+            return False
+
+    def _setup_groups(self, *, indirect: bool) -> None:
+        self._sync_write = sdk.GroupSyncWrite(self.handler, self.packet, 116, 4)
+        if indirect:
+            self.read_strategy = "indirect"
+            reads = [(_INDIRECT_DATA_1, len(_CYCLE_SOURCES))]
+        else:
+            self.read_strategy = "direct"
+            reads = [(126, 10), (70, 1)]
+        self._reads = []
+        for addr, length in reads:
+            g = sdk.GroupSyncRead(self.handler, self.packet, addr, length)
+            for i in self.ids:
+                g.addParam(i)
+            self._reads.append((g, addr, length))
+        self.fast_sync_read = False
+        if self._fast_pref is not False:
+            g = self._reads[0][0]
+            saved = self.retries
+            self.retries = 0
+            try:
+                self._call("fast sync read probe", g.fastSyncRead)
+                self.fast_sync_read = all(g.isAvailable(i, self._reads[0][1], self._reads[0][2])
+                                          for i in self.ids)
+            except CommError:
+                self.fast_sync_read = False
+            finally:
+                self.retries = saved
+            if self._fast_pref and not self.fast_sync_read:
+                raise CommError("fast sync read was requested but the servos do not answer it")
+        log.info("cycle read: %s, %s sync read", self.read_strategy,
+                 "fast" if self.fast_sync_read else "normal")
+
+    # -- cycle I/O ---------------------------------------------------------------------------------
+    def check_goal_ticks(self, goal_ticks: Sequence[int]) -> np.ndarray:
+        """Final guard: goal ticks (3,) must lie within each servo's configured servo-space limits."""
+        g = np.asarray(goal_ticks, dtype=np.int64).reshape(-1)
+        if g.shape != (len(self.axes),):
+            raise ValueError(f"goal_ticks shape {g.shape}: expected ({len(self.axes)},)")
+        bad = (g < self.servo_lower_ticks) | (g > self.servo_upper_ticks)
+        if bad.any():
+            k = int(np.argmax(bad))
+            ax = self.axes[k]
+            from gimbalctl.errors import UnreachableError
+
+            raise UnreachableError(
+                f"axis {ax.name!r} (servo id {ax.id}): goal {int(g[k])} ticks "
+                f"({math.degrees(float(ticks_to_rad(g[k]))):.2f} servo deg) outside the configured "
+                f"servo limits {int(self.servo_lower_ticks[k])} ... {int(self.servo_upper_ticks[k])} ticks; "
+                f"nothing sent")
+        return g
+
+    def write_goals_ticks(self, goal_ticks: Sequence[int]) -> None:
+        """GroupSyncWrite of Goal Position to all axes; raises (sending nothing) if any is outside the limits."""
+        self._require_open()
+        g = self.check_goal_ticks(goal_ticks)
+        sw = self._sync_write
+        sw.clearParam()
+        for dxl_id, t in zip(self.ids, g):
+            sw.addParam(dxl_id, _le_bytes(int(t), 4))
+        self._call("sync write Goal Position", sw.txPacket)
+
+    def write_goals(self, servo_rad: Sequence[float]) -> np.ndarray:
+        """Goal positions as servo shaft radians (3,) (see kinematics.to_servo); returns the ticks sent."""
+        ticks = rad_to_ticks(np.asarray(servo_rad, dtype=float).reshape(-1))
+        self.write_goals_ticks(ticks)
+        return ticks
+
+    def servo_rad_within_limits(self, servo_rad) -> np.ndarray:
+        """Bool (..., 3): whether servo shaft radians round to ticks within the configured limits."""
+        t = rad_to_ticks(servo_rad)
+        return (t >= self.servo_lower_ticks) & (t <= self.servo_upper_ticks)
+
+    def read_state(self) -> BusState:
+        """One sync read (or two): present position, velocity, current/load, Hardware Error Status."""
+        self._require_open()
+        n = len(self.ids)
+        pos = np.zeros(n, dtype=np.int64)
+        vel = np.zeros(n)
+        cur = np.zeros(n)
+        hes = np.zeros(n, dtype=np.int64)
+        for g, addr, length in self._reads:
+            fn = g.fastSyncRead if self.fast_sync_read else g.txRxPacket
+            self._call(f"sync read {length} bytes at {addr}", fn)
+            for k, dxl_id in enumerate(self.ids):
+                if not g.isAvailable(dxl_id, addr, length):
+                    raise CorruptPacketError(f"sync read at {addr}: no data for id {dxl_id} "
+                                             f"(axis {self._axis_of[dxl_id]!r})")
+                raw = bytes(g.data_dict[dxl_id])
+                if addr == _INDIRECT_DATA_1:
+                    hes[k] = raw[0]
+                    body = raw[1:]
+                elif addr == 70:
+                    hes[k] = raw[0]
+                    continue
+                else:
+                    body = raw
+                cur[k] = int.from_bytes(body[0:2], "little", signed=True)
+                vel[k] = int.from_bytes(body[2:6], "little", signed=True)
+                pos[k] = int.from_bytes(body[6:10], "little", signed=True)
+        now = self.clock.now() if self.clock is not None else time.monotonic()
+        return BusState(position_ticks=pos, position_rad=ticks_to_rad(pos),
+                        velocity_rad_s=vel * VELOCITY_UNIT_RAD_S, current_raw=cur, hardware_error=hes,
+                        t_s=now)
+
+    def read_positions(self) -> np.ndarray:
+        """Present positions (3,) in servo shaft radians."""
+        return self.read_state().position_rad
+
+    # -- torque, reboot ----------------------------------------------------------------------------
+    def torque(self, on: bool, ids: Iterable[int] | None = None) -> None:
+        """Torque Enable on/off for ``ids`` (default all). Turning on first sets the goal to the present position."""
+        for dxl_id in (self.ids if ids is None else list(ids)):
+            if on:
+                present = self.read(dxl_id, "Present Position")
+                k = self.ids.index(dxl_id)
+                goal = int(np.clip(present, self.servo_lower_ticks[k], self.servo_upper_ticks[k]))
+                self.write(dxl_id, "Goal Position", goal)
+            self.write(dxl_id, "Torque Enable", 1 if on else 0)
+
+    def hold(self, ids: Iterable[int] | None = None) -> np.ndarray:
+        """Goal := present position (clamped to the limits) for ``ids`` (default all); returns the goal ticks."""
+        ids = self.ids if ids is None else list(ids)
+        out = []
+        for dxl_id in ids:
+            k = self.ids.index(dxl_id)
+            present = self.read(dxl_id, "Present Position")
+            goal = int(np.clip(present, self.servo_lower_ticks[k], self.servo_upper_ticks[k]))
+            self.write(dxl_id, "Goal Position", goal)
+            out.append(goal)
+        return np.array(out, dtype=np.int64)
+
+    def reboot(self, axis, *, torque_on: bool = False, wait_s: float = 1.0) -> None:
+        """Reboot one servo (clears Hardware Error Status), wait until it answers, re-configure it.
+
+        ``axis``: name or id. RAM items (profile, indirect map) are lost in a reboot, so they are written
+        again; torque stays off unless ``torque_on``.
+        """
+        ax = self._axis(axis)
+        self._call(f"reboot id {ax.id}", lambda: self.packet.reboot(self.handler, ax.id),
+                   dxl_id=ax.id, result_index=0, error_index=1)
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                self.ping(ax.id)
+                break
+            except CommError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
+        if self._configure:
+            self.configure_axis(ax.name, torque_on=torque_on)

@@ -1,0 +1,252 @@
+"""Port strings -> opened dynamixel-sdk ports, through one small registry of schemes.
+
+``open_port(port, baud, config) -> OpenedPort``
+
+* ``sim://`` — the in-process simulated gimbal: a ``sim.SimulatedBus`` with one virtual servo per
+  configured axis (its id and model, starting at the axis's zero), behind a
+  ``sim.transport.SimPortHandler``. Options (a URL query): ``bus=FILE`` builds the bus from a
+  ``config/sim_bus.toml``-style file instead; ``clock=virtual`` runs the servos and the controller on a
+  ``sim.SimClock`` (simulated time: tests run in milliseconds), ``clock=wall`` (the default) on the wall
+  clock. Example: ``sim://?bus=config/sim_bus.toml&clock=virtual``. ``sim`` is imported only here,
+  only when this scheme is chosen.
+* anything else — a serial device path (``/dev/ttyUSB0``, ``COM3``, or the pty path that
+  ``python -m sim`` prints), opened with the stock ``dynamixel_sdk.PortHandler``.
+
+New schemes register with :func:`register_scheme`; nothing outside this module knows which backend is
+behind a port (no ``if sim:`` elsewhere).
+
+Packet timeout policy. dynamixel-sdk 4.1.0 computes every wait as
+``tx_time_per_byte * n + 2 * LATENCY_TIMER + 2`` ms with ``LATENCY_TIMER = 16``, i.e. >= 34 ms, on
+``time.time()``, busy-waiting. Both backends here use handler classes with :class:`DeliberateTimeout`
+mixed in: the wait becomes ``tx_time_per_byte * n + timeout_margin_ms``, measured on ``time.monotonic``.
+The margin is chosen per backend (:attr:`OpenedPort.timeout_margin_ms`) and can be changed on the
+handler (``ServoBus(packet_timeout_ms=...)`` does):
+
+* in-process sim: 5 ms (the simulated servos answer inside the write call, so any wait is a miss);
+* other device paths (pty, on-board UART): 10 ms (pty round trips measured 0.1 ms median, 5.4 ms max);
+* USB-serial adapters: ``2 * latency_timer + 4`` ms, with the latency timer read from
+  ``/sys/bus/usb-serial/devices/<tty>/latency_timer`` (6 ms at the recommended 1 ms; 36 ms at the
+  kernel's default 16 ms; 36 ms when it cannot be read).
+
+For serial devices the busy wait is also softened: the pyserial object gets a read timeout of 0.2 ms
+instead of 0, so an empty poll blocks in ``select`` (releasing the GIL and the core) rather than spinning.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+from urllib.parse import parse_qs, urlsplit
+
+import dynamixel_sdk
+
+from gimbalctl.clock import MonotonicClock
+from gimbalctl.config import SDK_BAUD_RATES, GimbalConfig
+from gimbalctl.errors import PortOpenError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["OpenedPort", "DeliberateTimeout", "open_port", "register_scheme", "usb_latency_timer_ms",
+           "SIM_FORM"]
+
+SIM_FORM = "sim://[?bus=FILE][&clock=virtual|wall]"
+SIM_TIMEOUT_MARGIN_MS = 5.0
+DEVICE_TIMEOUT_MARGIN_MS = 10.0
+SERIAL_POLL_TIMEOUT_S = 0.0002
+
+
+class DeliberateTimeout:
+    """Mixin for a ``dynamixel_sdk.PortHandler`` (sub)class: a packet timeout we choose, on a monotonic clock.
+
+    ``setPacketTimeout(n)`` waits ``tx_time_per_byte * n + timeout_margin_ms`` instead of the SDK's
+    ``... + 2 * 16 + 2`` ms. ``setPacketTimeoutMillis`` (used only by ``broadcastPing``) is left alone.
+    """
+
+    timeout_margin_ms: float = 34.0
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 (SDK name)
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + self.timeout_margin_ms
+
+    def getCurrentTime(self):  # noqa: N802 (SDK name) -- milliseconds, monotonic
+        return time.monotonic() * 1000.0
+
+
+class _SerialPortHandler(DeliberateTimeout, dynamixel_sdk.PortHandler):
+    """The stock PortHandler with the deliberate timeout and a non-spinning empty read."""
+
+    def setupPort(self, cflag_baud):  # noqa: N802 (SDK name)
+        ok = super().setupPort(cflag_baud)
+        # timeout=0 makes rxPacket spin; a short read timeout blocks in select() instead.
+        self.ser.timeout = SERIAL_POLL_TIMEOUT_S
+        return ok
+
+
+@dataclass
+class OpenedPort:
+    """An open port: the SDK handler, the clock the controller should use, and what is behind it."""
+
+    handler: Any                       # a dynamixel_sdk.PortHandler (subclass), open, at the baud
+    clock: Any                         # now() / sleep() / sleep_until()
+    sim_bus: Any | None                # sim.SimulatedBus for sim://, else None
+    description: str
+    timeout_margin_ms: float
+    device: str | None = None          # the serial device path, if any
+    latency_timer_ms: int | None = None  # USB-serial latency timer, if known
+
+    def close(self) -> None:
+        """Close the handler; safe to call twice, and before a successful open."""
+        h = self.handler
+        if h is not None and getattr(h, "ser", None) is not None and getattr(h, "is_open", False):
+            try:
+                h.closePort()
+            finally:
+                h.is_using = False
+
+
+Opener = Callable[[str, int, GimbalConfig], OpenedPort]
+_SCHEMES: dict[str, Opener] = {}
+
+
+def register_scheme(prefix: str) -> Callable[[Opener], Opener]:
+    """Register ``opener(port, baud, config) -> OpenedPort`` for port strings starting with ``prefix``."""
+
+    def deco(fn: Opener) -> Opener:
+        _SCHEMES[prefix] = fn
+        return fn
+
+    return deco
+
+
+def open_port(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
+    """Open ``port`` at ``baud``: a registered scheme (``sim://...``), else a serial device path.
+
+    Raises PortOpenError naming the port and what was expected (missing device, busy, baud not in the
+    SDK whitelist, malformed scheme options).
+    """
+    if not isinstance(port, str) or not port.strip():
+        raise PortOpenError(f"port {port!r}: expected a device path or {SIM_FORM}")
+    _check_baud(port, baud)
+    for prefix, opener in _SCHEMES.items():
+        if port.startswith(prefix):
+            return opener(port, baud, config)
+    if "://" in port:
+        raise PortOpenError(f"port {port!r}: unknown scheme; expected a device path (/dev/ttyUSB0, "
+                            f"COM3) or one of {sorted(_SCHEMES)} (e.g. {SIM_FORM})")
+    return _open_serial(port, baud, config)
+
+
+def _check_baud(port: str, baud: Any) -> None:
+    if isinstance(baud, bool) or not isinstance(baud, int) or baud not in SDK_BAUD_RATES:
+        raise PortOpenError(f"port {port!r}: baud rate {baud!r} is not supported by dynamixel-sdk; "
+                            f"expected one of {list(SDK_BAUD_RATES)}")
+
+
+# -- sim:// ----------------------------------------------------------------------------------------
+
+def _parse_sim(port: str) -> dict[str, str]:
+    parts = urlsplit(port)
+    if parts.netloc or parts.path not in ("", "/") or parts.fragment:
+        raise PortOpenError(f"port {port!r}: expected {SIM_FORM}")
+    try:
+        query = parse_qs(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
+    except ValueError:
+        raise PortOpenError(f"port {port!r}: malformed options {parts.query!r}; expected {SIM_FORM}") from None
+    opts: dict[str, str] = {}
+    for key, values in query.items():
+        if key not in ("bus", "clock"):
+            raise PortOpenError(f"port {port!r}: unknown option {key!r}; expected {SIM_FORM}")
+        if len(values) != 1 or not values[0]:
+            raise PortOpenError(f"port {port!r}: option {key!r} = {values!r}; expected one value, {SIM_FORM}")
+        opts[key] = values[0]
+    if opts.get("clock", "wall") not in ("virtual", "wall"):
+        raise PortOpenError(f"port {port!r}: clock = {opts['clock']!r}; expected 'virtual' or 'wall' "
+                            f"({SIM_FORM})")
+    return opts
+
+
+@register_scheme("sim://")
+def _open_sim(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
+    opts = _parse_sim(port)
+    import sim  # only when the sim scheme is chosen
+    from sim.transport import SimPortHandler
+
+    clock = sim.SimClock() if opts.get("clock") == "virtual" else sim.WallClock()
+    if "bus" in opts:
+        bus_file = Path(opts["bus"])
+        if not bus_file.is_file():
+            raise PortOpenError(f"port {port!r}: bus file {str(bus_file)!r} not found; expected a "
+                                f"simulated-bus TOML file such as config/sim_bus.toml")
+        bus = sim.SimulatedBus.from_toml(bus_file, clock=clock)
+        what = f"simulated bus from {bus_file}"
+    else:
+        specs = []
+        for ax in config.axis_list:
+            ticks = int(round(2048 + ax.zero_deg * 4096.0 / 360.0))
+            specs.append(sim.ServoSpec(id=ax.id, model=ax.model, position_ticks=ticks, baud=config.baud))
+        bus = sim.SimulatedBus(specs, clock=clock)
+        what = "simulated gimbal from the configuration"
+
+    handler_cls = type("SimPortHandlerDeliberate", (DeliberateTimeout, SimPortHandler), {})
+    handler = handler_cls(bus, port_name=port)
+    handler.timeout_margin_ms = SIM_TIMEOUT_MARGIN_MS
+    if not handler.setBaudRate(baud):
+        raise PortOpenError(f"port {port!r}: the simulated port refused baud {baud}")
+    clock_name = "virtual clock" if opts.get("clock") == "virtual" else "wall clock"
+    return OpenedPort(handler=handler, clock=clock, sim_bus=bus,
+                      description=f"{port} ({what}, {clock_name}, {baud} bps)",
+                      timeout_margin_ms=SIM_TIMEOUT_MARGIN_MS)
+
+
+# -- serial device paths ---------------------------------------------------------------------------
+
+def usb_latency_timer_ms(device: str) -> int | None:
+    """The FTDI/usb-serial latency timer (ms) of ``device`` on Linux, or None if not a USB-serial tty."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        tty = Path(os.path.realpath(device)).name
+    except OSError:
+        return None
+    p = Path("/sys/bus/usb-serial/devices") / tty / "latency_timer"
+    try:
+        return int(p.read_text().strip())
+    except (OSError, ValueError):
+        return None
+
+
+def _open_serial(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
+    latency = usb_latency_timer_ms(port)
+    is_usb = os.path.basename(os.path.realpath(port)).startswith(("ttyUSB", "ttyACM"))
+    if latency is not None:
+        margin = 2.0 * latency + 4.0
+    elif is_usb:
+        margin = 36.0
+    else:
+        margin = DEVICE_TIMEOUT_MARGIN_MS
+    handler = _SerialPortHandler(port)
+    handler.timeout_margin_ms = margin
+    try:
+        ok = handler.setBaudRate(baud)
+    except Exception as exc:  # serial.SerialException (an OSError subclass) and friends
+        hint = ""
+        errno = getattr(exc, "errno", None)
+        if errno == 2 or "No such file" in str(exc) or "could not open port" in str(exc):
+            hint = "; is the adapter plugged in? (`gimbalctl scan --port ...` lists what answers)"
+        elif errno in (13,) or "Permission denied" in str(exc):
+            hint = "; permission denied: add yourself to the 'dialout' group (Linux)"
+        elif errno in (16,) or "busy" in str(exc).lower():
+            hint = "; the device is busy (another program has it open)"
+        raise PortOpenError(f"port {port!r}: cannot open at {baud} bps: {exc}{hint}") from exc
+    if not ok:
+        raise PortOpenError(f"port {port!r}: dynamixel-sdk refused baud {baud}; expected one of "
+                            f"{list(SDK_BAUD_RATES)}")
+    desc = f"{port} (serial, {baud} bps"
+    desc += f", latency timer {latency} ms)" if latency is not None else ")"
+    return OpenedPort(handler=handler, clock=MonotonicClock(), sim_bus=None, description=desc,
+                      timeout_margin_ms=margin, device=port, latency_timer_ms=latency)
