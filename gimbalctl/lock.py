@@ -1,0 +1,139 @@
+"""Gimbal-lock analysis of planned trajectories, and the joint-space keyhole detour used by ``on_lock="avoid"``.
+
+The lock margin of a joint state is ``kinematics.lock_margin(joints)`` = pi/2 - |tilt| (tilt folded into
+[-pi/2, pi/2]): the angle between the roll axis and the pan axis, 0 at gimbal lock (tilt = +-90 deg). The
+margin of an *orientation* is the same number and does not depend on the IK branch:
+``orientation_lock_margin(q)`` = pi/2 - asin(|R20|) with R20 = 2(xz - wy), quaternions scalar-first
+(w, x, y, z).
+
+``analyse(times, joints, velocities, ...)`` gives a :class:`LockReport`: the minimum margin, when it happens,
+every window of time spent inside ``threshold_rad`` with its minimum margin and peak joint rates.
+``LockReport.warn_message()`` states them in degrees and seconds; the planner issues it as a
+:class:`~gimbalctl.errors.GimbalLockWarning` (and a log record) before returning a plan.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["LockReport", "LockWindow", "analyse", "orientation_lock_margin", "ON_LOCK_POLICIES"]
+
+ON_LOCK_POLICIES = ("warn", "error", "avoid")
+
+
+def orientation_lock_margin(quats) -> np.ndarray:
+    """Lock margin (rad) of orientations (..., 4) scalar-first (w, x, y, z): pi/2 - |tilt| of either IK branch."""
+    q = np.asarray(quats, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    r20 = np.clip(2.0 * (x * z - w * y), -1.0, 1.0)
+    return math.pi / 2 - np.arcsin(np.abs(r20))
+
+
+@dataclass
+class LockWindow:
+    """A stretch of time inside the lock threshold: times in s, margin in rad, rates (3,) rad/s [pan, tilt, roll]."""
+
+    t_start_s: float
+    t_end_s: float
+    min_margin_rad: float
+    peak_joint_rates: np.ndarray
+
+    # Behave like the (t_start_s, t_end_s, min_margin_rad, peak_joint_rates) tuple of the brief.
+    def __iter__(self):
+        return iter((self.t_start_s, self.t_end_s, self.min_margin_rad, self.peak_joint_rates))
+
+    def __getitem__(self, i):
+        return tuple(self)[i]
+
+    def __len__(self):
+        return 4
+
+
+@dataclass
+class LockReport:
+    """Gimbal-lock analysis of one plan.
+
+    min_margin_rad: smallest lock margin along the plan (rad); min_margin_time_s: when (s from start);
+    windows: list of LockWindow (t_start_s, t_end_s, min_margin_rad, peak_joint_rates (3,) rad/s) inside
+    threshold_rad; policy: the on_lock policy applied; avoided: True when "avoid" replanned a detour;
+    max_deviation_rad: largest orientation deviation from the requested path that the detour accepted
+    between waypoints (0 when none); unavoidable: labels of waypoints that themselves lie inside the
+    threshold (they cannot be avoided without moving them, which the planner never does); notes: other
+    findings (e.g. joint limits forcing an IK branch switch bridged by a joint-space move).
+    """
+
+    min_margin_rad: float
+    min_margin_time_s: float
+    windows: list = field(default_factory=list)
+    threshold_rad: float = math.radians(15.0)
+    policy: str = "warn"
+    avoided: bool = False
+    max_deviation_rad: float = 0.0
+    unavoidable: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+    @property
+    def near_lock(self) -> bool:
+        """True when the plan comes within the threshold anywhere."""
+        return self.min_margin_rad < self.threshold_rad
+
+    def warn_message(self) -> str:
+        """Human-readable summary: margins in degrees, windows in seconds, peak rates in deg/s."""
+        head = (f"gimbal lock: planned path comes within {math.degrees(self.min_margin_rad):.3f} deg of "
+                f"tilt = +-90 deg at t = {self.min_margin_time_s:.3f} s "
+                f"(threshold lock_warn_deg = {math.degrees(self.threshold_rad):.3g} deg)")
+        parts = []
+        for w in self.windows:
+            rates = ", ".join(f"{n} {math.degrees(r):.1f}" for n, r in zip(("pan", "tilt", "roll"),
+                                                                         w.peak_joint_rates))
+            parts.append(f"[{w.t_start_s:.3f} s .. {w.t_end_s:.3f} s] min margin "
+                         f"{math.degrees(w.min_margin_rad):.3f} deg, peak joint rates deg/s: {rates}")
+        msg = head
+        if parts:
+            msg += "; windows inside the threshold: " + "; ".join(parts)
+        if self.unavoidable:
+            msg += ("; waypoint(s) " + ", ".join(map(str, self.unavoidable)) +
+                    " lie inside the threshold themselves and cannot be avoided")
+        for note in self.notes:
+            msg += "; " + note
+        if self.avoided:
+            msg += (f"; avoid: joint-space detour accepted up to "
+                    f"{math.degrees(self.max_deviation_rad):.2f} deg of orientation deviation")
+        return msg
+
+
+def analyse(times, joints, joint_velocities, kinematics, threshold_rad: float) -> LockReport:
+    """Lock analysis of a sampled plan: times (N,) s, joints (N,3) rad, joint_velocities (N,3) rad/s.
+
+    Uses ``kinematics.lock_margin``. A window is a maximal run of samples with margin < threshold_rad; its
+    ends are interpolated linearly to where the margin crosses the threshold.
+    """
+    t = np.asarray(times, dtype=float)
+    m = np.asarray(kinematics.lock_margin(np.asarray(joints, dtype=float)), dtype=float)
+    v = np.abs(np.asarray(joint_velocities, dtype=float))
+    k = int(np.argmin(m))
+    report = LockReport(min_margin_rad=float(m[k]), min_margin_time_s=float(t[k]), threshold_rad=threshold_rad)
+    inside = m < threshold_rad
+    if not inside.any():
+        return report
+    edges = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    for a, b in zip(starts, ends):
+        ta = t[a]
+        if a > 0 and m[a - 1] != m[a]:
+            ta = t[a - 1] + (t[a] - t[a - 1]) * (m[a - 1] - threshold_rad) / (m[a - 1] - m[a])
+        tb = t[b]
+        if b + 1 < len(t) and m[b + 1] != m[b]:
+            tb = t[b] + (t[b + 1] - t[b]) * (threshold_rad - m[b]) / (m[b + 1] - m[b])
+        lo, hi = max(a - 1, 0), min(b + 2, len(t))
+        report.windows.append(LockWindow(float(ta), float(tb), float(m[a:b + 1].min()),
+                                         v[lo:hi].max(axis=0)))
+    return report

@@ -1,0 +1,1005 @@
+"""Trajectory planning: orientation waypoints -> a time-optimal, limit-respecting joint trajectory.
+
+Conventions: quaternions scalar-first (w, x, y, z), Hamilton product, unit norm, active rotations; joints
+(..., 3) = [pan, tilt, roll] in radians of the chain R = Rz(pan) @ Ry(tilt) @ Rx(roll); times in seconds.
+
+Pipeline of :func:`plan`:
+
+1. **Geometric path.** Waypoint signs are canonicalised against the previous one (q and -q plan the same,
+   every segment takes the short arc). "slerp": one slerp per segment, at rest at every waypoint.
+   "smooth": squad through the waypoints (tangent continuous), not stopping at interior waypoints. The
+   path is parameterised by its cumulative rotation angle s (rad) and sampled at <= 0.5 deg per sample.
+2. **Joint path.** The samples go through ``kinematics.inverse(path, near=start_joints)`` (branch and turn
+   continuity). Intervals whose largest joint step exceeds 0.5 deg (near the pole) are subdivided and
+   re-solved, so the joint path q(s) is dense where it moves fast. q(s) between samples is the cubic
+   Hermite spline with finite-difference tangents; pieces meet with a stop where the path has a corner.
+3. **Lock policy** (gimbalctl.lock): "avoid" replaces every stretch of path inside ``lock_warn_rad`` by a
+   straight joint-space line from the keyhole entry to an exit solution in the same tilt sheet (so
+   |tilt| stays <= 90 deg - threshold), and reports the largest orientation deviation it accepted.
+4. **Time parameterisation** (:func:`topp`): time-optimal along the path with |qdot_j| <= vmax_j and
+   |qddot_j| <= amax_j, by reachability on the discretised path (the TOPP-RA formulation of
+   gimbal-math.md section 10: a backward pass of controllable sdot^2 bounds, then a greedy forward pass;
+   each step is a closed-form 2-variable problem, the constraint rows are the exact accelerations of
+   the Hermite joint path at both ends of each interval). Requested times are honoured when feasible
+   (slerp: the segment is slowed uniformly in time; smooth: a path-speed cap found by bisection) and
+   otherwise stretched to the minimum feasible time, as reported in ``Trajectory.segments``.
+5. **Output** on a uniform time grid (spacing <= sample_dt) with joints, velocities and accelerations
+   evaluated analytically from q(s) and s(t), verified against the limits (and replanned with slightly
+   reduced limits if the discretisation let a sample exceed them by more than 1e-6 relative).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gimbalctl import lock as _lock
+from gimbalctl.errors import GimbalLockRefused, GimbalLockWarning
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Waypoint", "SegmentReport", "Trajectory", "plan", "plan_move", "plan_joint_move", "topp",
+           "TimeParameterisation", "LIMIT_RTOL"]
+
+#: Relative tolerance on the output limit check (velocity and acceleration of every output sample).
+LIMIT_RTOL = 1e-6
+_MAX_ANGLE_STEP = math.radians(0.5)      # path samples: <= 0.5 deg of rotation apart
+_MAX_JOINT_STEP = math.radians(0.5)      # and <= 0.5 deg of any joint apart (refined near the pole)
+_MIN_INTERVALS = 4                       # per segment / piece between stops
+_DEFAULT_SAMPLE_DT = 0.01
+
+
+# --------------------------------------------------------------------------------------------- data types
+@dataclass
+class Waypoint:
+    """One orientation waypoint: quat (4,) scalar-first (w, x, y, z), unit (normalised on use).
+
+    t: absolute time (s) from the first waypoint, or duration: seconds after the previous waypoint, or
+    neither (as fast as the limits allow). label: free text used in messages.
+    """
+
+    quat: np.ndarray
+    t: float | None = None
+    duration: float | None = None
+    label: str = ""
+
+    def __post_init__(self):
+        self.quat = np.asarray(self.quat, dtype=float).reshape(4)
+
+
+@dataclass
+class SegmentReport:
+    """Timing of segment ``index`` (waypoint index-1 -> index): requested_s (None = as fast as possible),
+    planned_s (the time it takes in the plan), stretched (True when the requested time was infeasible and
+    the segment takes its minimum feasible time instead)."""
+
+    index: int
+    requested_s: float | None
+    planned_s: float
+    stretched: bool
+    min_feasible_s: float | None = None
+
+
+@dataclass
+class Trajectory:
+    """A planned trajectory on a uniform time grid.
+
+    times (N,) s from 0; quats (N,4) scalar-first (w, x, y, z) = kinematics.forward(joints); joints (N,3)
+    rad [pan, tilt, roll]; joint_velocities (N,3) rad/s; joint_accelerations (N,3) rad/s^2; duration s;
+    waypoint_times (M,) s; segments: list of SegmentReport; lock: lock.LockReport (or None).
+    """
+
+    times: np.ndarray
+    quats: np.ndarray
+    joints: np.ndarray
+    joint_velocities: np.ndarray
+    joint_accelerations: np.ndarray
+    waypoint_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    segments: list = field(default_factory=list)
+    lock: object = None
+    max_velocity: np.ndarray | None = None
+    max_accel: np.ndarray | None = None
+    interpolation: str = "slerp"
+
+    @property
+    def duration(self) -> float:
+        """Total time (s)."""
+        return float(self.times[-1])
+
+    def __len__(self):
+        return len(self.times)
+
+    def _locate(self, t_s):
+        t = float(np.clip(t_s, 0.0, self.duration))
+        n = len(self.times)
+        if n == 1:
+            return 0, 0.0, 1.0
+        i = int(np.searchsorted(self.times, t, side="right")) - 1
+        i = min(max(i, 0), n - 2)
+        h = self.times[i + 1] - self.times[i]
+        tau = (t - self.times[i]) / h if h > 0 else 0.0
+        return i, tau, h
+
+    def sample(self, t_s: float) -> np.ndarray:
+        """Joints (3,) rad at time t_s (clamped to [0, duration]): cubic Hermite between output samples,
+        using the stored joint velocities as tangents (so it is consistent with them)."""
+        i, tau, h = self._locate(t_s)
+        if len(self.times) == 1:
+            return self.joints[0].copy()
+        p0, p1 = self.joints[i], self.joints[i + 1]
+        m0, m1 = self.joint_velocities[i] * h, self.joint_velocities[i + 1] * h
+        t2, t3 = tau * tau, tau * tau * tau
+        return ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + tau) * m0 + (-2 * t3 + 3 * t2) * p1
+                + (t3 - t2) * m1)
+
+    def sample_velocity(self, t_s: float) -> np.ndarray:
+        """Joint velocities (3,) rad/s at t_s (derivative of :meth:`sample`)."""
+        i, tau, h = self._locate(t_s)
+        if len(self.times) == 1:
+            return np.zeros(3)
+        p0, p1 = self.joints[i], self.joints[i + 1]
+        m0, m1 = self.joint_velocities[i] * h, self.joint_velocities[i + 1] * h
+        t2 = tau * tau
+        return ((6 * t2 - 6 * tau) * (p0 - p1) + (3 * t2 - 4 * tau + 1) * m0 + (3 * t2 - 2 * tau) * m1) / h
+
+    def sample_quat(self, t_s: float) -> np.ndarray:
+        """Orientation (4,) scalar-first (w, x, y, z) at t_s: slerp between the output samples."""
+        i, tau, _ = self._locate(t_s)
+        if len(self.times) == 1:
+            return self.quats[0].copy()
+        return _slerp_rows(self.quats[i][None], self.quats[i + 1][None], np.array([tau]))[0]
+
+    def limit_ratios(self):
+        """(peak |qdot|/vmax, peak |qddot|/amax), each (3,), over the output samples."""
+        v = np.abs(self.joint_velocities).max(axis=0) / self.max_velocity
+        a = np.abs(self.joint_accelerations).max(axis=0) / self.max_accel
+        return v, a
+
+
+# ---------------------------------------------------------------------------------- quaternion helpers
+# Small vectorised helpers (scalar-first, Hamilton) kept local so the planner's hot loops avoid the
+# shape validation of the public rotation API.
+def _qmul(p, q):
+    pw, px, py, pz = np.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
+                     pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
+
+
+def _qconj(q):
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _qlog(q):
+    """Half-angle rotation vector (..., 3) of unit q: q = exp(v) = (cos|v|, sin|v| v/|v|)."""
+    v = q[..., 1:]
+    n = np.linalg.norm(v, axis=-1)
+    ang = np.arctan2(n, q[..., 0])
+    scale = np.where(n > 1e-12, ang / np.where(n > 1e-12, n, 1.0), 1.0)
+    return v * scale[..., None]
+
+
+def _qexp(v):
+    n = np.linalg.norm(v, axis=-1)
+    s = np.where(n > 1e-12, np.sin(n) / np.where(n > 1e-12, n, 1.0), 1.0)
+    return np.concatenate([np.cos(n)[..., None], v * s[..., None]], axis=-1)
+
+
+def _slerp_rows(q0, q1, h, shortest=True):
+    """Row-wise slerp: q0, q1 (n,4), h (n,) -> (n,4); on the short arc unless shortest=False (squad)."""
+    d = np.sum(q0 * q1, axis=-1)
+    if shortest:
+        q1 = np.where(d[:, None] < 0, -q1, q1)
+        d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    st = np.sin(theta)
+    small = st < 1e-9
+    st_safe = np.where(small, 1.0, st)
+    a = np.where(small, 1.0 - h, np.sin((1.0 - h) * theta) / st_safe)
+    b = np.where(small, h, np.sin(h * theta) / st_safe)
+    out = a[:, None] * q0 + b[:, None] * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def _quat_angle(p, q):
+    d = np.abs(np.sum(p * q, axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+# ------------------------------------------------------------------------------ time parameterisation
+@dataclass
+class TimeParameterisation:
+    """Result of :func:`topp`: x (N,) = sdot^2 at the path nodes, u (N-1,) = sddot on each interval,
+    dt (N-1,) interval durations (s), node_times (N,) s."""
+
+    x: np.ndarray
+    u: np.ndarray
+    dt: np.ndarray
+    node_times: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return float(self.node_times[-1])
+
+
+def _hermite_rows(s, q, m0, m1):
+    """Per-interval constraint coefficients of the Hermite joint path: q' at both ends and q'' at both ends."""
+    h = np.diff(s)[:, None]
+    dq = q[1:] - q[:-1]
+    # H''(0) and H''(1) of the cubic Hermite with tangents m0 (left), m1 (right), per unit s
+    d2_0 = (6.0 * dq / h - 4.0 * m0 - 2.0 * m1) / h
+    d2_1 = (-6.0 * dq / h + 2.0 * m0 + 4.0 * m1) / h
+    return d2_0, d2_1
+
+
+def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> TimeParameterisation:
+    """Time-optimal parameterisation of a joint path along a fixed geometric path.
+
+    s (N,) strictly increasing path parameter; q (N,D) joints at the nodes; m0, m1 (N-1,D) dq/ds at the
+    left and right ends of each interval (the Hermite tangents, so corners are allowed at stop nodes);
+    max_velocity, max_accel (D,) > 0. stop (N,) bool forces sdot = 0 at those nodes (both ends always stop);
+    x_cap (N,) optional upper bound on sdot^2 at the nodes.
+
+    Discretisation (as TOPP-RA): state x_i = sdot^2 at node i, control u_i = sddot constant on interval i,
+    x_{i+1} = x_i + 2 u_i (s_{i+1} - s_i). Constraints per interval: |m0 u + H''(0) x_i| <= amax and
+    |(m1 + 2 h H''(1)) u + H''(1) x_i| <= amax (the joint accelerations at both ends of the interval),
+    |m0| sqrt(x_i) <= vmax and |m1| sqrt(x_{i+1}) <= vmax. A backward pass computes the largest
+    controllable x at each node in closed form; a forward pass takes the largest admissible u.
+    """
+    s = np.asarray(s, dtype=float)
+    q = np.asarray(q, dtype=float)
+    n = len(s)
+    V = np.asarray(max_velocity, dtype=float)
+    A = np.asarray(max_accel, dtype=float)
+    if n < 2:
+        z = np.zeros(max(n, 1))
+        return TimeParameterisation(z, np.zeros(0), np.zeros(0), z.copy())
+    h = np.diff(s)
+    if np.any(h <= 0):
+        raise ValueError("topp: path parameter s must be strictly increasing")
+    d2_0, d2_1 = _hermite_rows(s, q, m0, m1)
+    two_h = 2.0 * h
+
+    # Node velocity bounds from the tangents on both sides.
+    with np.errstate(divide="ignore"):
+        lim0 = np.min((V / np.abs(m0)) ** 2, axis=1)          # node i from the interval on its right
+        lim1 = np.min((V / np.abs(m1)) ** 2, axis=1)          # node i+1 from the interval on its left
+    xmax = np.full(n, np.inf)
+    xmax[:-1] = np.minimum(xmax[:-1], lim0)
+    xmax[1:] = np.minimum(xmax[1:], lim1)
+    if x_cap is not None:
+        xmax = np.minimum(xmax, np.asarray(x_cap, dtype=float))
+    xmax[0] = xmax[-1] = 0.0
+    if stop is not None:
+        xmax[np.asarray(stop, dtype=bool)] = 0.0
+
+    # Constraint rows: e u + f x in [-A, A], (n-1, C) with C = 2D.
+    e = np.concatenate([m0, m1 + two_h[:, None] * d2_1], axis=1)
+    f = np.concatenate([d2_0, d2_1], axis=1)
+    Ar = np.concatenate([A, A])[None, :].repeat(n - 1, axis=0)
+    tiny = 1e-12
+    moving = np.abs(e) > tiny
+    e_safe = np.where(moving, e, 1.0)
+    beta = np.where(moving, -f / e_safe, 0.0)                 # lo = alpha + beta x, hi = gamma + beta x
+    gamma = np.where(moving, Ar / np.abs(e_safe), np.inf)
+    alpha = -gamma
+    # Pure x bounds from rows with e ~ 0: |f| x <= A.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xb = np.where(~moving & (np.abs(f) > 0), Ar / np.abs(f), np.inf).min(axis=1)
+        # lo_c(x) <= hi_d(x) for all row pairs: (beta_c - beta_d) x <= gamma_d - alpha_c
+        coef = beta[:, :, None] - beta[:, None, :]
+        rhs = gamma[:, None, :] - alpha[:, :, None]
+        pair = np.where(coef > 0, rhs / np.where(coef > 0, coef, 1.0), np.inf).min(axis=(1, 2))
+        # hi_d(x) >= -x / (2h) (x_{i+1} >= 0 reachable): (beta_d + 1/(2h)) x >= -gamma_d
+        c2 = beta + 1.0 / two_h[:, None]
+        nonneg = np.where(c2 < 0, gamma / np.where(c2 < 0, -c2, 1.0), np.inf).min(axis=1)
+        # lo_c(x) <= (K - x)/(2h):  (beta_c + 1/(2h)) x <= K/(2h) - alpha_c  ->  x <= p K + r
+        p = np.where(c2 > 0, 1.0 / (two_h[:, None] * np.where(c2 > 0, c2, 1.0)), 0.0)
+        r = np.where(c2 > 0, -alpha / np.where(c2 > 0, c2, 1.0), np.inf)
+    static = np.minimum(np.minimum(xmax[:-1], xb), np.minimum(pair, nonneg))
+
+    # Backward pass (pure Python floats: ~1 us per node).
+    K = [0.0] * n
+    K[-1] = float(xmax[-1])
+    st = static.tolist()
+    pl = p.tolist()
+    rl = r.tolist()
+    k = K[-1]
+    for i in range(n - 2, -1, -1):
+        b = st[i]
+        for pc, rc in zip(pl[i], rl[i]):
+            v = pc * k + rc
+            if v < b:
+                b = v
+        if b < 0.0:
+            b = 0.0
+        k = b
+        K[i] = k
+
+    # Forward pass: the largest admissible u that stays controllable.
+    gl = gamma.tolist()
+    bl = beta.tolist()
+    hl = two_h.tolist()
+    x = [0.0] * n
+    u = [0.0] * (n - 1)
+    xi = 0.0 if K[0] > 0 else K[0]
+    x[0] = xi
+    for i in range(n - 1):
+        th = hl[i]
+        best = (K[i + 1] - xi) / th
+        for gc, bc in zip(gl[i], bl[i]):
+            v = gc + bc * xi
+            if v < best:
+                best = v
+        xn = xi + th * best
+        if xn < 0.0:
+            xn = 0.0
+            best = -xi / th
+        u[i] = best
+        x[i + 1] = xn
+        xi = xn
+    xa = np.array(x)
+    ua = np.array(u)
+    sq = np.sqrt(xa)
+    denom = sq[:-1] + sq[1:]
+    with np.errstate(divide="ignore"):
+        dt = np.where(denom > 0, two_h / np.where(denom > 0, denom, 1.0), np.inf)
+    if not np.all(np.isfinite(dt)):
+        raise ValueError("topp: the path cannot be traversed (zero admissible speed on an interval): "
+                         "a corner without a stop, or a degenerate path")
+    node_times = np.concatenate([[0.0], np.cumsum(dt)])
+    return TimeParameterisation(xa, ua, dt, node_times)
+
+
+# ------------------------------------------------------------------------------------- path building
+def _finite_difference_tangents(s, q, stop):
+    """Hermite tangents (m0, m1) per interval: 3-point non-uniform differences inside each piece, pieces
+    being split at the stop nodes (corners are allowed there)."""
+    n = len(s)
+    m0 = np.empty((n - 1, q.shape[1]))
+    m1 = np.empty_like(m0)
+    cuts = np.flatnonzero(stop)
+    cuts = np.unique(np.concatenate([[0], cuts, [n - 1]]))
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        ss, qq = s[a:b + 1], q[a:b + 1]
+        hh = np.diff(ss)[:, None]
+        dq = np.diff(qq, axis=0) / hh
+        if len(hh) == 1:
+            d = np.vstack([dq, dq])
+        else:
+            h0, h1 = hh[:-1], hh[1:]
+            d = np.empty_like(qq)
+            d[1:-1] = (h1 * dq[:-1] + h0 * dq[1:]) / (h0 + h1)
+            d[0] = 2 * dq[0] - d[1]  # quadratic end condition
+            d[-1] = 2 * dq[-1] - d[-2]
+        m0[a:b] = d[:-1]
+        m1[a:b] = d[1:]
+    return m0, m1
+
+
+class _Path:
+    """Dense geometric path: per node the segment index k and local parameter h in [0, 1]."""
+
+    def __init__(self, quats_wp, interpolation):
+        self.q = quats_wp                      # (M, 4) canonicalised waypoints
+        self.interpolation = interpolation
+        M = len(quats_wp)
+        self.angles = _quat_angle(quats_wp[:-1], quats_wp[1:]) if M > 1 else np.zeros(0)
+        if interpolation == "smooth" and M > 2:
+            qi = quats_wp
+            ctrl = qi.copy()
+            inv = _qconj(qi[1:-1])
+            l_next = _qlog(_qmul(inv, qi[2:]))
+            l_prev = _qlog(_qmul(inv, qi[:-2]))
+            ctrl[1:-1] = _qmul(qi[1:-1], _qexp(-(l_next + l_prev) / 4.0))
+            self.ctrl = ctrl
+        else:
+            self.ctrl = None
+
+    def evaluate(self, k, h):
+        """Orientations (n,4) at segment indices k (n,) and local parameters h (n,)."""
+        q0, q1 = self.q[k], self.q[k + 1]
+        base = _slerp_rows(q0, q1, h)
+        if self.ctrl is None:
+            return base
+        # squad: the inner slerps must not flip sign, or the curve jumps where an angle passes 90 deg
+        inner = _slerp_rows(self.ctrl[k], self.ctrl[k + 1], h, shortest=False)
+        return _slerp_rows(base, inner, 2.0 * h * (1.0 - h), shortest=False)
+
+
+def _initial_samples(path: _Path, moving):
+    """Node (k, h) arrays: every moving segment sampled at <= _MAX_ANGLE_STEP, shared waypoint nodes."""
+    ks, hs = [], []
+    wp_nodes = [0]
+    first = True
+    for k, ang in enumerate(path.angles):
+        if not moving[k]:
+            wp_nodes.append(wp_nodes[-1])
+            continue
+        m = max(_MIN_INTERVALS, int(math.ceil(ang * (1.3 if path.ctrl is not None else 1.0) / _MAX_ANGLE_STEP)))
+        h = np.linspace(0.0, 1.0, m + 1)
+        if not first:
+            h = h[1:]
+        ks.append(np.full(len(h), k))
+        hs.append(h)
+        wp_nodes.append(wp_nodes[-1] + (m if not first else m))
+        first = False
+    if not ks:
+        return np.zeros(0, dtype=int), np.zeros(0), wp_nodes
+    return np.concatenate(ks), np.concatenate(hs), wp_nodes
+
+
+def _segment_of_nodes(kk, hh):
+    """A node with h == 1 belongs to the end of segment k (== start of k+1): fine for evaluation."""
+    return kk, hh
+
+
+# ------------------------------------------------------------------------------------------- planning
+def _check_limits(max_velocity, max_accel):
+    V = np.asarray(max_velocity, dtype=float).reshape(-1)
+    A = np.asarray(max_accel, dtype=float).reshape(-1)
+    if V.shape != (3,) or A.shape != (3,):
+        raise ValueError(f"max_velocity and max_accel must have shape (3,) [pan, tilt, roll]; "
+                         f"got {V.shape} and {A.shape}")
+    if not (np.all(np.isfinite(V)) and np.all(V > 0)):
+        raise ValueError(f"max_velocity = {V.tolist()} rad/s: every element must be finite and > 0")
+    if not (np.all(np.isfinite(A)) and np.all(A > 0)):
+        raise ValueError(f"max_accel = {A.tolist()} rad/s^2: every element must be finite and > 0")
+    return V, A
+
+
+def _build_joint_path(path, kk, hh, kinematics, near):
+    """Evaluate, solve IK as a path, refine intervals whose joint step is too large. Returns quats, joints,
+    kk, hh."""
+    for _ in range(4):
+        quats = path.evaluate(kk, hh)
+        joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
+        step = np.abs(np.diff(joints, axis=0)).max(axis=1) if len(joints) > 1 else np.zeros(0)
+        # the same segment only: a node at h == 1 of segment k and h == 0 of k+1 never both exist
+        bad = step > _MAX_JOINT_STEP * 1.0001
+        if not bad.any():
+            return quats, joints, kk, hh
+        reps = np.ones(len(kk), dtype=int)
+        reps[1:][bad] = np.minimum(np.ceil(step[bad] / _MAX_JOINT_STEP).astype(int), 400)
+        # insert reps-1 nodes before each node i (between i-1 and i)
+        new_k, new_h = [], []
+        for i in range(len(kk)):
+            r_ = reps[i]
+            if r_ > 1:
+                k_end = kk[i]
+                h0 = hh[i - 1] if kk[i - 1] == k_end else 0.0
+                extra = np.linspace(h0, hh[i], r_ + 1)[1:-1]
+                new_k.append(np.full(len(extra), k_end))
+                new_h.append(extra)
+            new_k.append(kk[i:i + 1])
+            new_h.append(hh[i:i + 1])
+        kk = np.concatenate(new_k)
+        hh = np.concatenate(new_h)
+    quats = path.evaluate(kk, hh)
+    joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
+    log.debug("joint path refinement stopped after 4 rounds (largest step %.3f deg)",
+              math.degrees(float(np.abs(np.diff(joints, axis=0)).max())))
+    return quats, joints, kk, hh
+
+
+def _branch_candidates(kinematics, quat, near):
+    """IK solutions of one orientation near `near`: the nearest one and its other branch
+    (pan + pi, pi - tilt, roll + pi), each turn-unwrapped to `near`, filtered by the joint limits."""
+    a = np.asarray(kinematics.inverse(quat[None], near=near), dtype=float).reshape(3)
+    b = a + np.array([math.pi, math.pi - 2 * a[1], math.pi])
+    b[1] = math.pi - a[1]
+    b = b + 2 * math.pi * np.round((near - b) / (2 * math.pi))
+    out = [a]
+    if bool(np.all(kinematics.within_limits(b))):
+        out.append(b)
+    return out
+
+
+def _sheet(tilt):
+    """Index of the tilt 'sheet' between consecutive singularities (tilt = pi/2 + k pi)."""
+    return np.floor((np.asarray(tilt) + math.pi / 2) / math.pi)
+
+
+def _inside_runs(margin, threshold, wp_nodes):
+    """Maximal runs [a, b] of nodes with margin < threshold; returns (avoidable runs, unavoidable nodes)."""
+    inside = margin < threshold
+    n = len(margin)
+    runs, bad = [], []
+    i = 0
+    while i < n:
+        if not inside[i]:
+            i += 1
+            continue
+        a = i
+        while i < n and inside[i]:
+            i += 1
+        b = i - 1
+        wps_in = [j for j in wp_nodes if a <= j <= b]
+        if wps_in or a == 0 or b == n - 1:
+            bad.extend(wps_in)
+        else:
+            runs.append((a, b))
+    return runs, bad
+
+
+def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
+    """Joint path of the dense samples (kk, hh): IK with refinement, keyhole detours for "avoid", and
+    straight joint-space bridges where the IK has to jump (joint limits forcing a branch switch).
+
+    Returns kk, hh (inserted nodes have kk = -1), quats (n,4), joints (n,3), stop (n,) bool.
+    """
+    quats0 = path.evaluate(kk, hh)
+    wp_nodes0 = [0] + [int(i) for i in np.flatnonzero(hh == 1.0)]
+    runs = []
+    if on_lock == "avoid":
+        margin = _lock.orientation_lock_margin(quats0)
+        runs, bad = _inside_runs(margin, threshold, wp_nodes0)
+        if bad:
+            labels = []
+            for j in bad:
+                k = 0 if j == 0 else int(kk[j]) + 1
+                labels.append(f"{k}" + (f" ({wps[k].label!r})" if wps[k].label else ""))
+            extra["unavoidable"] = labels
+    # pieces of exact path between the detours
+    bounds = []
+    start = 0
+    for a, b in runs:
+        bounds.append((start, a - 1, (a, b)))
+        start = b + 1
+    bounds.append((start, len(kk) - 1, None))
+    K, H, Qs, J, ST = [], [], [], [], []
+    cur = near
+    max_dev = 0.0
+    for p0, p1, run in bounds:
+        q_, j_, k_, h_ = _build_joint_path(path, kk[p0:p1 + 1], hh[p0:p1 + 1], kinematics, cur)
+        K.append(k_); H.append(h_); Qs.append(q_); J.append(j_); ST.append(np.zeros(len(k_), dtype=bool))
+        cur = j_[-1]
+        if run is None:
+            continue
+        a, b = run
+        je = cur
+        xq = quats0[b + 1]
+        cands = [c for c in _branch_candidates(kinematics, xq, je) if _sheet(c[1]) == _sheet(je[1])]
+        if not cands:
+            raise GimbalLockRefused(
+                f"on_lock = 'avoid': no exit solution in the tilt sheet of the keyhole entry (tilt "
+                f"{math.degrees(je[1]):.1f} deg) within the joint limits; cannot avoid the pass")
+        jx = min(cands, key=lambda c: float(np.sum((c - je) ** 2)))
+        m = max(_MIN_INTERVALS, int(math.ceil(float(np.abs(jx - je).max()) / _MAX_JOINT_STEP)))
+        lam = np.linspace(0.0, 1.0, m + 1)[1:-1, None]
+        jd = je + lam * (jx - je)
+        qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
+        ref = quats0[a - 1:b + 2]
+        dev = 2.0 * np.arccos(np.clip(np.abs(qd @ ref.T).max(axis=1), 0.0, 1.0))
+        max_dev = max(max_dev, float(dev.max()))
+        ST[-1][-1] = True                         # stop at the keyhole entry
+        K.append(np.full(len(jd), -1)); H.append(np.zeros(len(jd))); Qs.append(qd); J.append(jd)
+        ST.append(np.zeros(len(jd), dtype=bool))
+        cur = jx                                  # the next piece starts at the exit, near jx
+    kk, hh = np.concatenate(K), np.concatenate(H)
+    quats, joints, stop = np.concatenate(Qs), np.concatenate(J), np.concatenate(ST)
+    # detour exits are the first nodes of the pieces after a run
+    if runs:
+        ends = np.cumsum([len(x) for x in K])
+        # every detour block is followed by a path piece; mark its first node as a stop
+        for bi in range(1, len(K), 2):
+            stop[ends[bi]] = True
+        extra["avoided"] = True
+        extra["max_deviation_rad"] = max_dev
+    # remaining jumps: the IK had to leave the branch (limits); bridge them with a joint-space line
+    if len(joints) > 1:
+        step = np.abs(np.diff(joints, axis=0)).max(axis=1)
+        jumps = np.flatnonzero(step > 2.0 * _MAX_JOINT_STEP)
+        if len(jumps):
+            K2, H2, Q2, J2, S2 = [], [], [], [], []
+            prev = 0
+            jump_dev = 0.0
+            for i in jumps:
+                K2.append(kk[prev:i + 1]); H2.append(hh[prev:i + 1]); Q2.append(quats[prev:i + 1])
+                J2.append(joints[prev:i + 1]); S2.append(stop[prev:i + 1].copy())
+                S2[-1][-1] = True
+                m = max(_MIN_INTERVALS, int(math.ceil(step[i] / _MAX_JOINT_STEP)))
+                lam = np.linspace(0.0, 1.0, m + 1)[1:-1, None]
+                jd = joints[i] + lam * (joints[i + 1] - joints[i])
+                qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
+                ref = quats[i:i + 2]
+                dev = 2.0 * np.arccos(np.clip(np.abs(qd @ ref.T).max(axis=1), 0.0, 1.0))
+                jump_dev = max(jump_dev, float(dev.max()))
+                K2.append(np.full(len(jd), -1)); H2.append(np.zeros(len(jd))); Q2.append(qd); J2.append(jd)
+                S2.append(np.zeros(len(jd), dtype=bool))
+                prev = i + 1
+            K2.append(kk[prev:]); H2.append(hh[prev:]); Q2.append(quats[prev:]); J2.append(joints[prev:])
+            s_last = stop[prev:].copy()
+            s_last[0] = True
+            S2.append(s_last)
+            kk, hh = np.concatenate(K2), np.concatenate(H2)
+            quats, joints, stop = np.concatenate(Q2), np.concatenate(J2), np.concatenate(S2)
+            note = (f"the joint limits force {len(jumps)} IK branch switch(es) on the requested path: bridged "
+                    f"by joint-space moves deviating up to {math.degrees(jump_dev):.2f} deg from it")
+            log.warning("plan: %s", note)
+            extra["notes"].append(note)
+            extra["max_deviation_rad"] = max(extra["max_deviation_rad"], jump_dev)
+    return kk, hh, quats, joints, stop
+
+
+def _scaled_tp(tp, seg_slices, factors):
+    """Uniform time scaling of stop-to-stop pieces: x/f^2, u/f^2, dt*f."""
+    x, u, dt = tp.x.copy(), tp.u.copy(), tp.dt.copy()
+    for (a, b), f in zip(seg_slices, factors):
+        if f != 1.0:
+            x[a:b + 1] /= f * f
+            u[a:b] /= f * f
+            dt[a:b] *= f
+    return TimeParameterisation(x, u, dt, np.concatenate([[0.0], np.cumsum(dt)]))
+
+
+def _resample(s, q, m0, m1, tp, dwell_at, sample_dt):
+    """Uniform time grid output: (times, joints, velocities, accelerations, node_times_with_dwell)."""
+    n = len(s)
+    node_t = tp.node_times.copy()
+    # dwell windows: at node w, hold for d seconds
+    dw_nodes = sorted(dwell_at.items())
+    shift = np.zeros(n)
+    for w, d in dw_nodes:
+        shift[w + 1:] += d
+    node_t_dw = node_t + shift
+    T = float(node_t_dw[-1]) + (dwell_at.get(n - 1, 0.0) if n > 0 else 0.0)
+    M = max(2, int(math.ceil(T / sample_dt - 1e-9)) + 1) if T > 0 else 1
+    times = np.linspace(0.0, T, M)
+    # map output times back to the no-dwell time axis
+    t_nd = times.copy()
+    in_dwell = np.zeros(M, dtype=bool)
+    for w, d in dw_nodes:
+        start = node_t_dw[w]
+        after = times >= start + d
+        inside = (times >= start) & ~after
+        in_dwell |= inside
+        t_nd = np.where(inside, node_t[w] + 0.0 * times, t_nd)
+    # undo the shifts for times after each dwell
+    tot = np.zeros(M)
+    for w, d in dw_nodes:
+        tot += np.where(times >= node_t_dw[w] + d, d, 0.0)
+    t_nd = np.where(in_dwell, t_nd, times - tot)
+    if n < 2:
+        j = np.repeat(q[:1], M, axis=0)
+        z = np.zeros_like(j)
+        return times, j, z, z.copy(), node_t_dw
+    t_nd = np.clip(t_nd, 0.0, node_t[-1])
+    i = np.clip(np.searchsorted(node_t, t_nd, side="right") - 1, 0, n - 2)
+    tau_t = t_nd - node_t[i]
+    sd0 = np.sqrt(tp.x[i])
+    ui = tp.u[i]
+    sdot = np.maximum(sd0 + ui * tau_t, 0.0)
+    h = s[i + 1] - s[i]
+    ds = np.clip(sd0 * tau_t + 0.5 * ui * tau_t * tau_t, 0.0, h)
+    tau = ds / h
+    tau2 = tau * tau
+    q0, q1 = q[i], q[i + 1]
+    a0, a1 = m0[i], m1[i]
+    hh = h[:, None]
+    tt, t2, t3 = tau[:, None], tau2[:, None], (tau2 * tau)[:, None]
+    pos = ((2 * t3 - 3 * t2 + 1) * q0 + (t3 - 2 * t2 + tt) * hh * a0 + (-2 * t3 + 3 * t2) * q1
+           + (t3 - t2) * hh * a1)
+    d1 = (6 * t2 - 6 * tt) / hh * (q0 - q1) + (3 * t2 - 4 * tt + 1) * a0 + (3 * t2 - 2 * tt) * a1
+    d2 = (12 * tt - 6) / (hh * hh) * (q0 - q1) + (6 * tt - 4) / hh * a0 + (6 * tt - 2) / hh * a1
+    vel = d1 * sdot[:, None]
+    acc = d2 * (sdot * sdot)[:, None] + d1 * ui[:, None]
+    vel[in_dwell] = 0.0
+    acc[in_dwell] = 0.0
+    # exact end states
+    pos[-1] = q[-1]
+    vel[0] = vel[-1] = 0.0
+    return times, pos, vel, acc, node_t_dw
+
+
+def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, interpolation="slerp",
+         on_lock="warn", lock_warn_rad=math.radians(15.0), sample_dt=_DEFAULT_SAMPLE_DT) -> Trajectory:
+    """Plan a trajectory through orientation waypoints (list of :class:`Waypoint`, quats (w, x, y, z)).
+
+    kinematics: a GimbalKinematics (forward / inverse / lock_margin / within_limits); max_velocity (3,) rad/s
+    and max_accel (3,) rad/s^2 per joint [pan, tilt, roll]; start_joints (3,) rad seeds the IK (branch and
+    turn continuity; default zeros); interpolation "slerp" (rest at every waypoint) or "smooth" (squad,
+    continuous angular velocity); on_lock "warn" | "error" | "avoid"; lock_warn_rad threshold on the lock
+    margin; sample_dt: the output grid spacing is <= this (s).
+
+    Returns a Trajectory at rest at both ends whose every output sample satisfies the limits; a
+    GimbalLockWarning is issued (and logged) before returning when the plan comes within lock_warn_rad of
+    tilt = +-90 deg. Raises GimbalLockRefused for on_lock="error", UnreachableError from the kinematics,
+    ValueError for bad arguments.
+    """
+    if interpolation not in ("slerp", "smooth"):
+        raise ValueError(f"interpolation = {interpolation!r}: expected 'slerp' or 'smooth'")
+    if on_lock not in _lock.ON_LOCK_POLICIES:
+        raise ValueError(f"on_lock = {on_lock!r}: expected one of {list(_lock.ON_LOCK_POLICIES)}")
+    if not (sample_dt > 0 and math.isfinite(sample_dt)):
+        raise ValueError(f"sample_dt = {sample_dt!r}: expected a positive number of seconds")
+    V, A = _check_limits(max_velocity, max_accel)
+    wps = list(waypoints)
+    if not wps:
+        raise ValueError("plan: waypoints is empty; at least one waypoint is needed")
+    Q = np.empty((len(wps), 4))
+    for i, w in enumerate(wps):
+        qi = np.asarray(w.quat, dtype=float).reshape(4)
+        nrm = float(np.linalg.norm(qi))
+        if not np.all(np.isfinite(qi)) or nrm < 1e-9:
+            raise ValueError(f"waypoint {i} ({w.label!r}): quat = {qi.tolist()} is not a rotation")
+        Q[i] = qi / nrm
+    for i in range(1, len(Q)):                # q and -q: the same target, the short arc
+        if np.dot(Q[i - 1], Q[i]) < 0:
+            Q[i] = -Q[i]
+    near = np.zeros(3) if start_joints is None else np.asarray(start_joints, dtype=float).reshape(3)
+
+    M = len(Q)
+    path = _Path(Q, interpolation)
+    moving = path.angles > 1e-9
+    kk, hh, _ = _initial_samples(path, moving)
+    extra = dict(avoided=False, max_deviation_rad=0.0, unavoidable=[], notes=[])
+    if len(kk) == 0:                             # no motion at all: a hold
+        kk, hh = np.zeros(1, dtype=int), np.zeros(1)
+        quats = Q[:1].copy()
+        joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
+        stop = np.ones(1, dtype=bool)
+    else:
+        kk, hh, quats, joints, stop = _joint_path(path, kk, hh, kinematics, near, wps, on_lock,
+                                                  lock_warn_rad, extra)
+    n = len(kk)
+    # waypoint node indices: waypoint 0 is node 0, waypoint k+1 the node (k, h = 1) (or, for a segment
+    # without rotation, the node of waypoint k)
+    wp_idx = [0]
+    end_nodes = {int(k): int(i) for i, (k, h) in enumerate(zip(kk, hh)) if h == 1.0 and k >= 0}
+    for k in range(M - 1):
+        wp_idx.append(end_nodes.get(k, wp_idx[-1]))
+    # path parameter: cumulative hypot(rotation angle, joint step) (rad), strictly increasing
+    if n > 1:
+        ds = np.hypot(_quat_angle(quats[:-1], quats[1:]), np.linalg.norm(np.diff(joints, axis=0), axis=1))
+        s = np.concatenate([[0.0], np.cumsum(np.maximum(ds, 1e-12))])
+    else:
+        s = np.zeros(1)
+    stop[0] = stop[-1] = True
+    for k in range(M - 1):
+        if not moving[k]:
+            stop[wp_idx[k + 1]] = True
+    if interpolation == "slerp":
+        stop[wp_idx] = True
+    lock_report_extra = extra
+
+    # --- timing
+    tt0 = wps[0].t if wps[0].t is not None else 0.0
+    requested = [None] * (M - 1)
+    # interval index ranges of the segments
+    seg_nodes = [(wp_idx[k], wp_idx[k + 1]) for k in range(M - 1)]
+    if n > 1:
+        m0, m1 = _finite_difference_tangents(s, joints, stop)
+    else:
+        m0 = m1 = np.zeros((0, 3))
+    Vp, Ap = V.copy(), A.copy()
+    for attempt in range(6):
+        tp = topp(s, joints, m0, m1, Vp, Ap, stop=stop) if n > 1 else \
+            TimeParameterisation(np.zeros(1), np.zeros(0), np.zeros(0), np.zeros(1))
+        min_t = [float(tp.node_times[b] - tp.node_times[a]) for a, b in seg_nodes]
+        tp, dwell_at, reports = _apply_requested_times(
+            wps, tt0, seg_nodes, min_t, tp, s, joints, m0, m1, Vp, Ap, stop, interpolation, moving)
+        times, pos, vel, acc, node_t = _resample(s, joints, m0, m1, tp, dwell_at, sample_dt)
+        rv = np.abs(vel).max(axis=0) / V
+        ra = np.abs(acc).max(axis=0) / A
+        worst = max(float(rv.max()), float(ra.max()))
+        if worst <= 1.0 + LIMIT_RTOL:
+            break
+        log.debug("plan: output sample at %.6f x the limits; replanning with reduced limits", worst)
+        Vp = Vp / np.maximum(rv, 1.0) * (1 - 1e-6)
+        Ap = Ap / np.maximum(ra, 1.0) * (1 - 1e-6)
+    else:
+        log.warning("plan: output still exceeds the limits by a factor %.6f after replanning", worst)
+    wp_times = np.array([node_t[i] for i in wp_idx])
+    # dwell segments: the waypoint time is the end of the hold
+    for k in range(M - 1):
+        if not moving[k]:
+            wp_times[k + 1] = wp_times[k] + (reports[k].planned_s)
+    quats_out = np.asarray(kinematics.forward(pos), dtype=float).reshape(-1, 4)
+
+    traj = Trajectory(times=times, quats=quats_out, joints=pos, joint_velocities=vel,
+                      joint_accelerations=acc, waypoint_times=wp_times, segments=reports,
+                      max_velocity=V, max_accel=A, interpolation=interpolation)
+    # lock analysis on the dense path nodes (exact velocities there) and the output grid
+    _finish_lock(traj, kinematics, lock_warn_rad, on_lock, lock_report_extra,
+                 dense=(node_t, joints, _node_velocities(tp, m0, m1, node_t, dwell_at) if n > 1 else None))
+    return traj
+
+
+def _node_velocities(tp, m0, m1, node_t, dwell_at):
+    n = len(tp.x)
+    d = np.vstack([m0, m1[-1:]])
+    return d * np.sqrt(tp.x)[:, None]
+
+
+def _apply_requested_times(wps, tt0, seg_nodes, min_t, tp, s, joints, m0, m1, V, A, stop, interpolation,
+                           moving):
+    """Honour requested segment times; returns (tp, dwell_at {node: seconds}, [SegmentReport])."""
+    reports = []
+    dwell_at: dict[int, float] = {}
+    factors = [1.0] * len(seg_nodes)
+    planned_clock = 0.0             # planned time of the previous waypoint (slerp: sequential)
+    caps = None
+    for k, (a, b) in enumerate(seg_nodes):
+        w = wps[k + 1]
+        if w.duration is not None:
+            req = float(w.duration)
+        elif w.t is not None:
+            req = float(w.t) - tt0 - planned_clock
+        else:
+            req = None
+        mt = min_t[k]
+        if not moving[k]:
+            planned = max(req, 0.0) if req is not None else 0.0
+            dwell_at[b] = dwell_at.get(b, 0.0) + planned
+            reports.append(SegmentReport(k + 1, req, planned, bool(req is not None and req < 0), 0.0))
+            planned_clock += planned
+            continue
+        stretched = False
+        planned = mt
+        if req is not None:
+            if req >= mt * (1 + 1e-9):
+                planned = req
+                factors[k] = req / mt if mt > 0 else 1.0
+            else:
+                stretched = req < mt * (1 - 1e-6)
+        reports.append(SegmentReport(k + 1, req, planned, stretched, mt))
+        planned_clock += planned
+    if interpolation == "slerp" or all(f == 1.0 for f in factors):
+        tp = _scaled_tp(tp, seg_nodes, factors)
+    else:
+        tp = _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors)
+    for k, (a, b) in enumerate(seg_nodes):
+        if moving[k]:
+            reports[k].planned_s = float(tp.node_times[b] - tp.node_times[a])
+            if reports[k].requested_s is not None and not reports[k].stretched:
+                pass
+    return tp, dwell_at, reports
+
+
+def _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors):
+    """Smooth mode: cap sdot^2 inside each slowed segment, bisecting the cap to meet its requested time."""
+    n = len(s)
+    caps = np.full(n, np.inf)
+    targets = [(k, r.requested_s) for k, r in enumerate(reports)
+               if factors[k] != 1.0 and r.requested_s is not None]
+    for _sweep in range(2):
+        for k, req in targets:
+            a, b = seg_nodes[k]
+            inner = slice(a + 1, b)
+            if b - a < 2:
+                continue
+            xs = tp.x[a + 1:b]
+            hi = float(np.sqrt(max(xs.max(), 1e-30)))   # cap on sdot
+            lo = hi * 1e-4
+
+            def seg_time(c):
+                caps_try = caps.copy()
+                caps_try[inner] = c * c
+                t = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=caps_try)
+                return t, float(t.node_times[b] - t.node_times[a])
+
+            t_hi, d_hi = seg_time(hi)
+            if d_hi >= req:
+                caps[inner] = hi * hi
+                tp = t_hi
+                continue
+            best = t_hi
+            for _ in range(40):
+                mid = math.sqrt(lo * hi)
+                t_mid, d_mid = seg_time(mid)
+                if d_mid > req:
+                    lo = mid
+                else:
+                    hi = mid
+                    best = t_mid
+                if abs(d_mid - req) <= 1e-6 * req:
+                    best = t_mid
+                    hi = mid
+                    break
+            caps[inner] = hi * hi
+            tp = best
+    return tp
+
+
+def _finish_lock(traj, kinematics, threshold, on_lock, extra, dense):
+    rep = _lock.analyse(traj.times, traj.joints, traj.joint_velocities, kinematics, threshold)
+    if dense is not None and dense[2] is not None:
+        node_t, nj, nv = dense
+        rep_d = _lock.analyse(node_t, nj, nv, kinematics, threshold)
+        if rep_d.min_margin_rad < rep.min_margin_rad:
+            rep.min_margin_rad = rep_d.min_margin_rad
+            rep.min_margin_time_s = rep_d.min_margin_time_s
+        if rep_d.windows:
+            rep.windows = rep_d.windows if len(rep_d.windows) >= len(rep.windows) else rep.windows
+            # peak rates: the larger of dense-node and output estimates in each window
+    rep.policy = on_lock
+    rep.avoided = extra["avoided"]
+    rep.max_deviation_rad = extra["max_deviation_rad"]
+    rep.unavoidable = extra["unavoidable"]
+    rep.notes = list(extra.get("notes", []))
+    traj.lock = rep
+    if rep.near_lock or rep.notes:
+        msg = rep.warn_message()
+        if on_lock == "error":
+            log.error("%s", msg)
+            raise GimbalLockRefused(msg + " (on_lock = 'error': plan refused)")
+        log.warning("%s", msg)
+        warnings.warn(msg, GimbalLockWarning, stacklevel=3)
+
+
+def plan_move(start_joints, target_quat, kinematics, max_velocity, max_accel, *, duration=None,
+              on_lock="warn", lock_warn_rad=math.radians(15.0), sample_dt=_DEFAULT_SAMPLE_DT) -> Trajectory:
+    """Slerp from the orientation of start_joints (3,) rad to target_quat (4,) (w, x, y, z), for goto/move_to.
+
+    duration (s): requested time (stretched and reported if infeasible). See :func:`plan`.
+    """
+    start = np.asarray(start_joints, dtype=float).reshape(3)
+    q0 = np.asarray(kinematics.forward(start), dtype=float).reshape(4)
+    wps = [Waypoint(q0, t=0.0, label="start"), Waypoint(target_quat, duration=duration, label="target")]
+    traj = plan(wps, kinematics, max_velocity, max_accel, start_joints=start, interpolation="slerp",
+                on_lock=on_lock, lock_warn_rad=lock_warn_rad, sample_dt=sample_dt)
+    return traj
+
+
+def plan_joint_move(start_joints, target_joints, max_velocity, max_accel, *, sample_dt=_DEFAULT_SAMPLE_DT,
+                    kinematics=None) -> Trajectory:
+    """Straight line in joint space, time-optimal synchronised trapezoid (or triangle) under per-joint limits.
+
+    start_joints, target_joints (3,) rad; max_velocity (3,) rad/s; max_accel (3,) rad/s^2. Along the line
+    q = q0 + s D, s in [0, 1], the limits become sdot <= min_j vmax_j/|D_j| and sddot <= min_j amax_j/|D_j|,
+    so the optimum is the 1-D trapezoid in s. quats are filled when `kinematics` is given (else NaN).
+    The returned Trajectory has no lock report (lock = None) unless kinematics is given.
+    """
+    V, A = _check_limits(max_velocity, max_accel)
+    q0 = np.asarray(start_joints, dtype=float).reshape(3)
+    q1 = np.asarray(target_joints, dtype=float).reshape(3)
+    D = q1 - q0
+    absd = np.abs(D)
+    if not np.any(absd > 0):
+        T = 0.0
+        times = np.zeros(1)
+        s = np.zeros(1)
+        sd = np.zeros(1)
+        sdd = np.zeros(1)
+    else:
+        with np.errstate(divide="ignore"):
+            vs = float(np.min(V / absd))
+            as_ = float(np.min(A / absd))
+        if vs * vs / as_ < 1.0:           # trapezoid: accelerate to vs, cruise, decelerate
+            ta = vs / as_
+            T = 1.0 / vs + ta
+        else:                             # triangle
+            ta = math.sqrt(1.0 / as_)
+            vs = as_ * ta
+            T = 2.0 * ta
+        M = max(2, int(math.ceil(T / sample_dt - 1e-9)) + 1)
+        times = np.linspace(0.0, T, M)
+        t = times
+        s = np.where(t < ta, 0.5 * as_ * t * t,
+                     np.where(t <= T - ta, 0.5 * as_ * ta * ta + vs * (t - ta),
+                              1.0 - 0.5 * as_ * (T - t) ** 2))
+        sd = np.where(t < ta, as_ * t, np.where(t <= T - ta, vs, as_ * (T - t)))
+        sdd = np.where(t < ta, as_, np.where(t <= T - ta, 0.0, -as_))
+        s[-1] = 1.0
+        sd[0] = sd[-1] = 0.0
+    joints = q0 + s[:, None] * D
+    vel = sd[:, None] * D
+    acc = sdd[:, None] * D
+    if kinematics is not None:
+        quats = np.asarray(kinematics.forward(joints), dtype=float).reshape(-1, 4)
+    else:
+        quats = np.full((len(times), 4), np.nan)
+    traj = Trajectory(times=times, quats=quats, joints=joints, joint_velocities=vel, joint_accelerations=acc,
+                      waypoint_times=np.array([0.0, float(times[-1])]),
+                      segments=[SegmentReport(1, None, float(times[-1]), False, float(times[-1]))],
+                      max_velocity=V, max_accel=A, interpolation="joint")
+    if kinematics is not None:
+        traj.lock = _lock.analyse(times, joints, vel, kinematics, math.radians(15.0))
+    return traj
