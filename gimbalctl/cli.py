@@ -13,6 +13,7 @@ and ``play`` is while planning, before anything moves.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import math
@@ -125,17 +126,74 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+# Library code often both logs and warns the same text; show it once. Texts shown recently, by
+# either path, are remembered here (normalised), and the other path skips them.
+_RECENT: "collections.deque[str]" = collections.deque(maxlen=32)
+
+
+def _norm_text(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """``warnings.showwarning`` replacement: one clear line per warning on stderr."""
-    text = str(message).strip().replace("\n", " ")
-    if issubclass(category, GimbalLockWarning):
+    text = _norm_text(message)
+    if text in _RECENT:
+        return
+    _RECENT.append(text)
+    if issubclass(category, GimbalLockWarning) and not text.lower().startswith("gimbal lock"):
         _err(f"warning: gimbal lock: {text}")
     else:
         _err(f"warning: {text}")
 
 
+_PENDING_ERRORS: list[str] = []
+
+
+class _LogFilter(logging.Filter):
+    """Drop a WARNING record whose text was just shown as a warning (or remember it for the warning).
+
+    Without -v, ERROR records are held back until the command ends: library code often logs the
+    error it is about to raise, and the CLI shows that error once, as its last line.
+    """
+
+    def __init__(self, hold_errors: bool) -> None:
+        super().__init__()
+        self.hold_errors = hold_errors
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if self.hold_errors and record.levelno >= logging.ERROR:
+            _PENDING_ERRORS.append(_norm_text(record.getMessage()))
+            return False
+        if record.levelno != logging.WARNING:
+            return True
+        text = _norm_text(record.getMessage())
+        if text in _RECENT:
+            return False
+        _RECENT.append(text)
+        return True
+
+
+class _LogFormatter(logging.Formatter):
+    """Plain ``warning: ...`` / ``error: ...`` lines by default; logger names and levels under -v."""
+
+    def __init__(self, verbose: bool) -> None:
+        super().__init__("%(levelname)s %(name)s: %(message)s")
+        self.verbose = verbose
+
+    def format(self, record: logging.LogRecord) -> str:
+        if self.verbose:
+            return super().format(record)
+        return f"{record.levelname.lower()}: {record.getMessage()}"
+
+
 def _fmt_deg(rad: float, prec: int = 2) -> str:
-    return f"{math.degrees(float(rad)):.{prec}f}"
+    return f"{math.degrees(float(rad)) + 0.0:.{prec}f}"
+
+
+def _z(v: float) -> float:
+    """Round-trip-free "no negative zero" for display: -0.0 -> 0.0."""
+    return float(v) + 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -487,10 +545,15 @@ def _with_on_lock(config, on_lock: str | None):
     return config
 
 
-def _connect(config):
+def _connect(config, *, configure: bool = True):
+    """Connect to the gimbal. ``configure=False`` only pings and checks models: no configuration
+    writes and no torque change (for read-only commands, and to reach a servo whose hardware error
+    would make configuring it fail)."""
     from gimbalctl.controller import Gimbal
 
-    return Gimbal.connect(config)
+    if configure:
+        return Gimbal.connect(config)
+    return Gimbal.connect(config, configure=False)
 
 
 def _load_trajectory(path: str):
@@ -577,7 +640,7 @@ def _status_dict(g) -> dict:
 
 def cmd_status(args: argparse.Namespace) -> int:
     config = _load_config(args)
-    with _connect(config) as g:
+    with _connect(config, configure=False) as g:  # read-only: no torque change, works on a faulted servo
         data = _status_dict(g)
     if _want_json(args):
         _json_out(data)
@@ -612,10 +675,10 @@ def _target_quat(args: argparse.Namespace):
     if args.quat is not None:
         return _normalised_quat(parse_quat(args.quat))
     pan, tilt, roll = parse_euler_deg(args.euler)
-    from gimbalctl.rotation import euler_to_quat
+    from gimbalctl.trajfile import chain_quat_from_euler_rad
 
-    # R = Rz(pan) Ry(tilt) Rx(roll) is the intrinsic z-y'-x'' sequence "ZYX".
-    return np.asarray(euler_to_quat(np.radians([pan, tilt, roll]), "ZYX"), dtype=float)
+    # the gimbal chain R = Rz(pan) Ry(tilt) Rx(roll), as in trajectory files' euler_deg
+    return np.asarray(chain_quat_from_euler_rad(*np.radians([pan, tilt, roll])), dtype=float)
 
 
 def cmd_goto(args: argparse.Namespace) -> int:
@@ -632,7 +695,7 @@ def cmd_goto(args: argparse.Namespace) -> int:
                          on_lock=config.on_lock, lock_warn_rad=config.lock_warn_rad)
         # Any GimbalLockWarning has been printed by now: before the move starts.
         if not _want_json(args):
-            end = np.degrees(traj.joints[-1])
+            end = np.round(np.degrees(traj.joints[-1]), 2) + 0.0
             _err(f"moving to pan {end[0]:.2f} tilt {end[1]:.2f} roll {end[2]:.2f} deg "
                  f"in {traj.duration:.2f} s (min lock margin "
                  f"{_fmt_deg(traj.lock.min_margin_rad)} deg)")
@@ -845,7 +908,7 @@ def _deg_any(v):
 class _Progress:
     """The one-line progress display for ``play`` (stderr; redrawn at most ~10 times a second)."""
 
-    def __init__(self, traj, kinematics, enabled: bool) -> None:
+    def __init__(self, traj, kinematics, enabled: bool, tty: bool = True) -> None:
         import numpy as np
 
         self.traj = traj
@@ -855,6 +918,9 @@ class _Progress:
         self.n_seg = max(1, len(self.wp_times) - 1)
         self._last_draw = -1.0
         self._drawn = False
+        self._width = 0
+        self.tty = tty
+        self.interval_s = 0.1 if tty else 1.0
         self.calls = 0
 
     def _t_from(self, args, kwargs) -> float | None:
@@ -879,22 +945,38 @@ class _Progress:
         t = self._t_from(args, kwargs)
         if t is None:
             return
+        p = args[0] if args else None
+        phase = getattr(p, "phase", "play")
+        err = getattr(p, "tracking_error_deg", None)
         now = time.monotonic()
-        if now - self._last_draw < 0.1 and t < self.traj.duration:
+        if now - self._last_draw < self.interval_s and not (phase == "play" and t >= self.traj.duration):
             return
         self._last_draw = now
         import numpy as np
 
-        seg = int(np.clip(np.searchsorted(self.wp_times, t, side="right"), 1, self.n_seg))
-        margin = float(self.kin.lock_margin(self.traj.sample(min(max(t, 0.0), self.traj.duration))))
         dur = float(self.traj.duration)
-        frac = 0.0 if dur <= 0 else min(1.0, max(0.0, t / dur))
         width = 20
-        bar = "#" * int(round(frac * width))
-        sys.stderr.write(f"\r[{bar:<{width}}] t {t:7.2f}/{dur:.2f} s  segment {seg}/{self.n_seg}"
-                         f"  lock margin {math.degrees(margin):6.2f} deg ")
+        if phase == "premove":
+            line = f"pre-move to the first sample  t {t:6.2f} s"
+        else:
+            t_play = dur if phase != "play" else min(max(t, 0.0), dur)
+            seg = int(np.clip(np.searchsorted(self.wp_times, t_play, side="right"), 1, self.n_seg))
+            margin = float(self.kin.lock_margin(self.traj.sample(t_play)))
+            frac = 0.0 if dur <= 0 else t_play / dur
+            bar = "#" * int(round(frac * width))
+            line = (f"[{bar:<{width}}] t {t_play:7.2f}/{dur:.2f} s  segment {seg}/{self.n_seg}"
+                    f"  lock margin {math.degrees(margin):6.2f} deg")
+            if phase != "play":
+                line += f"  ({phase})"
+        if err is not None and math.isfinite(err):
+            line += f"  err {err:5.2f} deg"
+        if self.tty:
+            sys.stderr.write("\r" + line.ljust(self._width) + " ")
+            self._width = max(self._width, len(line))
+            self._drawn = True
+        else:
+            sys.stderr.write(line + "\n")
         sys.stderr.flush()
-        self._drawn = True
 
     def finish(self) -> None:
         if self._drawn:
@@ -912,8 +994,9 @@ def cmd_play(args: argparse.Namespace) -> int:
         start = np.asarray(g.joints(), dtype=float)
         traj = _plan_spec(spec, config, on_lock=config.on_lock, start_joints=start)
         # Warnings (gimbal lock) were printed while planning, before anything moves.
-        show = args.progress if args.progress is not None else sys.stderr.isatty()
-        progress = _Progress(traj, g.kinematics, bool(show))
+        tty = sys.stderr.isatty()
+        show = args.progress if args.progress is not None else tty
+        progress = _Progress(traj, g.kinematics, bool(show), tty=tty)
         if not _want_json(args):
             _err(f"playing {args.file}: {traj.duration:.2f} s, {progress.n_seg} segment(s), "
                  f"min lock margin {_fmt_deg(traj.lock.min_margin_rad)} deg")
@@ -942,12 +1025,20 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 def _summary_line(s: dict) -> str:
     parts = [f"done: planned {s['planned_duration_s']:.2f} s"]
-    for key, fmt in (("duration_s", "took {:.2f} s"), ("elapsed_s", "took {:.2f} s"),
+    for key, fmt in (("elapsed_s", "took {:.2f} s"), ("premove_s", "pre-move {:.2f} s"),
                      ("cycles", "{} cycles"),
                      ("max_tracking_error_deg", "largest tracking error {:.3f} deg"),
-                     ("overruns", "{} overrun(s)")):
-        if key in s and s[key] is not None and not isinstance(s[key], (list, dict)):
-            parts.append(fmt.format(s[key]))
+                     ("final_error_deg", "final error {:.3f} deg"),
+                     ("overruns", "{} overrun(s)"), ("skipped_cycles", "{} skipped cycle(s)")):
+        v = s.get(key)
+        if v is None or isinstance(v, (list, dict)):
+            continue
+        if key in ("premove_s", "skipped_cycles") and not v:
+            continue
+        parts.append(fmt.format(v))
+    wp = s.get("waypoint_errors_deg")
+    if isinstance(wp, list) and wp and all(v is not None for v in wp):
+        parts.append(f"largest waypoint error {max(wp):.3f} deg")
     return ", ".join(parts)
 
 
@@ -977,8 +1068,10 @@ def _format_toml_trajectory(name: str, times, quats, *, rate_hz: float) -> str:
         f"# Recorded by `gimbalctl record` at {rate_hz:g} Hz on "
         f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime())} UTC.",
         "# Quaternions are scalar-first [w, x, y, z] (Hamilton, active); t in seconds from the start.",
+        "[trajectory]",
         f"name = {json.dumps(name)}",
         'interpolation = "slerp"',
+        f"description = {json.dumps(f'taught by hand, {len(times)} waypoints')}",
         "",
     ]
     prev = None
@@ -991,7 +1084,7 @@ def _format_toml_trajectory(name: str, times, quats, *, rate_hz: float) -> str:
         elif float(np.dot(prev, q)) < 0:
             q = -q
         prev = q
-        lines.append("[[waypoints]]")
+        lines.append("[[waypoint]]")
         lines.append("quat = [" + ", ".join(f"{v:.9f}" for v in q) + "]")
         lines.append(f"t = {float(t):.4f}")
         lines.append(f'label = "sample {i}"')
@@ -1133,6 +1226,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             for n in AXES:
                 _out(f"[axes.{n}]")
                 _out(lines[n])
+                _out("")
         return EXIT_OK
     path = Path(source)
     old = path.read_text()
@@ -1223,7 +1317,8 @@ def cmd_reboot(args: argparse.Namespace) -> int:
         if a not in AXES:
             raise UsageError(f"unknown axis {args.axis!r}: expected pan, tilt or roll")
     config = _load_config(args)
-    with _connect(config) as g:
+    # configure=False: connecting must not fail on the very hardware error the reboot is to clear.
+    with _connect(config, configure=False) as g:
         for a in axes:
             g.reboot(a)
             _out(f"rebooted {a} (id {config.axes[a].id}); torque is off until switched on")
@@ -1232,8 +1327,66 @@ def cmd_reboot(args: argparse.Namespace) -> int:
 
 # ---- scan -----------------------------------------------------------------------------------
 
+def _open_scan_bus(config, baud: int):
+    """A ServoBus opened on the port at ``baud`` without the connect step (no configured id need answer)."""
+    from gimbalctl.bus import ServoBus
+
+    class _ScanBus(ServoBus):
+        def connect(self) -> None:  # scanning: do not ping/configure the configured axes
+            return None
+
+    bus = _ScanBus(config, baud=baud, configure=False)
+    bus.open()
+    return bus
+
+
 def cmd_scan(args: argparse.Namespace) -> int:
-    raise UsageError("scan: not implemented yet")
+    from gimbalctl.config import MODELS
+
+    config = _load_config(args)
+    if args.scan_bauds:
+        bauds = list(dict.fromkeys(args.scan_bauds))
+    elif args.all_bauds:
+        bauds = list(COMMON_SCAN_BAUDS)
+    else:
+        bauds = [config.baud]
+    ids = args.ids if args.ids is not None else list(range(0, 253))
+    names = {m.model_number: m.name for m in MODELS.values()}
+    axis_of = {a.id: a.name for a in config.axis_list}
+    found: list[dict] = []
+    t0 = time.monotonic()
+    for baud in bauds:
+        if not _want_json(args):
+            _err(f"scanning {config.port} at {baud} bps, ids {ids[0]}..{ids[-1]} ({len(ids)} ids)")
+        bus = _open_scan_bus(config, baud)
+        try:
+            answered = bus.scan(ids)
+            for dxl_id, model_number in sorted(answered.items()):
+                try:
+                    firmware = bus.read(dxl_id, "Firmware Version")
+                except GimbalError as exc:
+                    log.info("id %d: firmware read failed: %s", dxl_id, exc)
+                    firmware = None
+                found.append({"id": dxl_id, "model_number": model_number,
+                              "model": names.get(model_number, "unknown"),
+                              "firmware": firmware, "baud": baud,
+                              "axis": axis_of.get(dxl_id)})
+        finally:
+            bus.close()
+    elapsed = time.monotonic() - t0
+    if _want_json(args):
+        _json_out({"port": config.port, "bauds": bauds, "servos": found, "elapsed_s": elapsed})
+        return EXIT_OK
+    if not found:
+        _out(f"no servo answered on {config.port} at {', '.join(map(str, bauds))} bps")
+        return EXIT_OK
+    _out(f"{'id':>3}  {'model':<12} {'number':>6}  {'firmware':>8}  {'baud':>8}  configured as")
+    for f in found:
+        fw = "-" if f["firmware"] is None else str(f["firmware"])
+        _out(f"{f['id']:>3}  {f['model']:<12} {f['model_number']:>6}  {fw:>8}  {f['baud']:>8}  "
+             f"{f['axis'] or '-'}")
+    _err(f"{len(found)} servo(s) found in {elapsed:.1f} s")
+    return EXIT_OK
 
 
 # --------------------------------------------------------------------------------------------
@@ -1248,11 +1401,21 @@ def _setup_logging(verbosity: int) -> None:
         if getattr(h, "_gimbalctl_cli", False):
             root.removeHandler(h)
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    handler.setFormatter(_LogFormatter(verbose=verbosity > 0))
+    handler.addFilter(_LogFilter(hold_errors=verbosity <= 0))
+    _PENDING_ERRORS.clear()
     handler._gimbalctl_cli = True  # type: ignore[attr-defined]
     root.addHandler(handler)
     logging.getLogger("gimbalctl").setLevel(level)
     logging.getLogger("sim").setLevel(level)
+
+
+def _flush_pending_errors(final_message: str) -> None:
+    """Show held-back library error logs, except those the final error line repeats."""
+    while _PENDING_ERRORS:
+        text = _PENDING_ERRORS.pop(0)
+        if text and text not in final_message:
+            _err(f"error: {text}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1284,13 +1447,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             code, label = exit_code_for(exc)
             if args.verbose:
                 traceback.print_exc(file=sys.stderr)
-            msg = str(exc).strip().replace("\n", " ") or type(exc).__name__
+            msg = _norm_text(str(exc)) or type(exc).__name__
+            _flush_pending_errors(msg)
             if code == EXIT_INTERNAL and not isinstance(exc, GimbalError):
                 _err(f"gimbalctl: internal error: {type(exc).__name__}: {msg}"
                      + ("" if args.verbose else " (run with -v for the traceback)"))
             else:
+                if label.endswith("(gimbal lock)") and msg.lower().startswith("gimbal lock: "):
+                    msg = msg[len("gimbal lock: "):]
                 _err(f"gimbalctl: {label}: {msg}")
             return code
+        finally:
+            _flush_pending_errors("")
 
 
 if __name__ == "__main__":  # pragma: no cover
