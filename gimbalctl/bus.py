@@ -13,7 +13,8 @@ Connect = ping every configured id and check its Model Number (``ServoModelMisma
 ``CommTimeoutError`` suggesting ``gimbalctl scan``), then configure each servo: torque off, Operating
 Mode, Drive Mode (0: normal direction, velocity-based profile; directions are the kinematics' job),
 Min/Max Position Limit (the configured joint limits mapped to servo space), Return Delay Time 0,
-Profile Velocity / Acceleration from ``max_velocity_dps`` / ``max_accel_dps2``, the cycle's read map,
+Profile Velocity from ``max_velocity_dps`` (a servo-side speed cap) and Profile Acceleration 0 for
+streaming (see :meth:`ServoBus.profile_acceleration_units`), the cycle's read map,
 then torque on; every written item is read back and compared.
 
 The cycle read. Group reads discard each reply's error byte, so the alert bit is invisible there; the
@@ -167,7 +168,7 @@ class ServoBus:
 
     def __init__(self, config: GimbalConfig, *, port: str | None = None, baud: int | None = None,
                  packet_timeout_ms: float | None = None, retries: int | None = None,
-                 configure: bool = True, fast_read: bool | None = None):
+                 configure: bool = True, fast_read: bool | None = None, streaming_profile: bool = True):
         self.config = config
         self.port_name = port if port is not None else config.port
         self.baud = baud if baud is not None else config.baud
@@ -175,6 +176,7 @@ class ServoBus:
         self.retries = config.comm_retries if retries is None else int(retries)
         self._configure = configure
         self._fast_pref = fast_read
+        self.streaming_profile = streaming_profile
         self.opened: OpenedPort | None = None
         self.handler = None
         self.packet = sdk.PacketHandler(2.0)
@@ -274,6 +276,10 @@ class ServoBus:
             self.stats["transactions"] += 1
             try:
                 out = fn()
+            except IndexError as exc:  # the SDK indexes past a short reply (e.g. a fast read missing a servo)
+                self.handler.is_using = False
+                raise CorruptPacketError(f"{what}: malformed or short reply (dynamixel-sdk raised "
+                                         f"IndexError: {exc})") from exc
             except Exception as exc:
                 self.handler.is_using = False
                 raise CommError(f"{what}: dynamixel-sdk raised {type(exc).__name__}: {exc}") from exc
@@ -429,7 +435,7 @@ class ServoBus:
         spec = MODELS[ax.model]
         lo, hi = ax.servo_limits_ticks()
         pv = min(int(round(ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)), spec.velocity_limit_units)
-        pa = max(1, min(32767, int(round(ax.max_accel_dps2 / PROFILE_ACCEL_UNIT_DPS2))))
+        pa = self.profile_acceleration_units(ax)
         self.write(ax.id, "Torque Enable", 0)
         eeprom = [("Operating Mode", ax.operating_mode_value), ("Drive Mode", 0), ("Return Delay Time", 0)]
         if ax.operating_mode == "position":
@@ -449,6 +455,21 @@ class ServoBus:
             self._setup_indirect(ax)
         if torque_on:
             self._torque_on_at_present(ax)
+
+    def profile_acceleration_units(self, ax) -> int:
+        """Profile Acceleration written on connect: 0 (no servo-side acceleration ramp) when streaming.
+
+        Why not ``max_accel_dps2``: the host streams goals one cycle ahead (a few degrees), and a
+        velocity-based profile restarted on every goal (Velocity Override) must be able to stop at that
+        goal: with a servo-side ramp the braking distance v^2 / 2a (about 50 deg at 240 deg/s and
+        573 deg/s^2) dwarfs the step v * dt (2.4 deg at 100 Hz), so the servo would brake on every cycle
+        and lag. The planner already bounds acceleration on the host; the servo keeps Profile Velocity
+        (= max_velocity_dps) as a hardware speed cap. ``streaming_profile = False`` on the bus writes
+        the configured acceleration instead (for point-to-point use without the streaming loop).
+        """
+        if self.streaming_profile:
+            return 0
+        return max(1, min(32767, int(round(ax.max_accel_dps2 / PROFILE_ACCEL_UNIT_DPS2))))
 
     def _torque_on_at_present(self, ax) -> None:
         # A goal of the present position first, so nothing jumps when torque comes on.
@@ -564,7 +585,11 @@ class ServoBus:
         hes = np.zeros(n, dtype=np.int64)
         for g, addr, length in self._reads:
             fn = g.fastSyncRead if self.fast_sync_read else g.txRxPacket
-            self._call(f"sync read {length} bytes at {addr}", fn)
+            try:
+                self._call(f"sync read {length} bytes at {addr}", fn)
+            except (CommTimeoutError, CorruptPacketError) as exc:
+                self._diagnose_group_failure(exc)
+                raise
             for k, dxl_id in enumerate(self.ids):
                 if not g.isAvailable(dxl_id, addr, length):
                     raise CorruptPacketError(f"sync read at {addr}: no data for id {dxl_id} "
@@ -585,6 +610,22 @@ class ServoBus:
         return BusState(position_ticks=pos, position_rad=ticks_to_rad(pos),
                         velocity_rad_s=vel * VELOCITY_UNIT_RAD_S, current_raw=cur, hardware_error=hes,
                         t_s=now)
+
+    def _diagnose_group_failure(self, exc: CommError) -> None:
+        """A group read failed: ping each servo once to name the one that stopped answering."""
+        saved = self.retries
+        self.retries = 0
+        try:
+            for ax in self.axes:
+                try:
+                    self.ping(ax.id)
+                except CommTimeoutError:
+                    raise CommTimeoutError(
+                        f"axis {ax.name!r} (servo id {ax.id}) stopped answering: {exc}") from exc
+                except CommError:
+                    continue
+        finally:
+            self.retries = saved
 
     def read_positions(self) -> np.ndarray:
         """Present positions (3,) in servo shaft radians."""

@@ -173,6 +173,7 @@ class _Ctx:
     last_joints: Any = None
     last_vel: Any = None
     last_goal: Any = None
+    prev_goal: Any = None
     progress: Callable | None = None
     duration: float = 0.0
     stall_ref: dict = field(default_factory=dict)
@@ -416,6 +417,7 @@ class Gimbal:
 
     def _write_goal(self, joints, ctx: _Ctx) -> None:
         self.bus.write_goals(self.kinematics.to_servo(joints))
+        ctx.prev_goal = ctx.last_goal
         ctx.last_goal = np.asarray(joints, float)
 
     def _settle(self, ctx: _Ctx) -> None:
@@ -480,16 +482,24 @@ class Gimbal:
                     f"{0.5 * self.config.stall_min_deg:g} deg)", axis=ax.name, servo_id=ax.id)
 
     def _stop(self, ctx: _Ctx, faulted=()) -> None:
-        """Decelerate healthy axes from the last read velocity to rest within limits; hold; faulted axes hold.
+        """Decelerate healthy axes from their velocity to rest within limits; hold; faulted axes hold.
 
         Open loop (sync writes only), so it also works when a servo stopped answering.
         """
         if ctx.last_joints is None:
             return
-        p0 = np.asarray(ctx.last_joints, float)
-        v0 = np.asarray(ctx.last_vel, float).copy()
+        present = np.asarray(ctx.last_joints, float)
+        if ctx.last_goal is not None and ctx.prev_goal is not None:
+            # Streaming: continue from the goal the servos are heading to, at the commanded velocity
+            # (the goal stream's last step; Present Velocity of a servo following 10 ms steps is jumpy).
+            p0 = ctx.last_goal.copy()
+            v0 = (ctx.last_goal - ctx.prev_goal) / ctx.period
+        else:
+            p0 = present.copy()
+            v0 = np.asarray(ctx.last_vel, float).copy()
         idx = [k for k, ax in enumerate(self.config.axis_list) if ax.name in faulted]
         v0[idx] = 0.0
+        p0[idx] = present[idx]
         stop = _Stop(p0, v0, self._amax, self._lower, self._upper)
         t0 = self.clock.now()
         k = 1

@@ -1,0 +1,253 @@
+"""Tests of gimbalctl.ports and gimbalctl.bus through the real dynamixel-sdk.
+
+The contract tests take ``transport_bus`` (conftest): in-process sim, pty sim, and real hardware when
+GIMBALCTL_HW_PORT is set. Fault-injection tests need the sim.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from gimbalctl import ports
+from gimbalctl.bus import (CONTROL_TABLE, ServoBus, decode_hardware_error, rad_to_ticks, ticks_to_rad)
+from gimbalctl.config import PROFILE_VELOCITY_UNIT_DPS, load_config
+from gimbalctl.errors import (CommError, CommTimeoutError, CorruptPacketError, PortOpenError,
+                              ServoHardwareError, ServoModelMismatch, UnreachableError)
+
+from conftest import GIMBAL_TOML
+
+
+def _sim_only(tb):
+    if tb.sim_bus is None:
+        pytest.skip("needs the simulator (fault injection / introspection)")
+
+
+# -- conversions -------------------------------------------------------------------------------------
+
+def test_ticks_radians_reference_points():
+    assert ticks_to_rad(2048) == 0.0
+    assert ticks_to_rad(3072) == pytest.approx(math.pi / 2)
+    assert ticks_to_rad(0) == pytest.approx(-math.pi)
+    assert ticks_to_rad(2048 + 4096 * 3) == pytest.approx(6 * math.pi)   # multi-turn
+    assert rad_to_ticks(-math.pi / 2) == 1024
+
+
+@settings(deadline=None, max_examples=200, derandomize=True)
+@given(st.integers(min_value=-1_048_575, max_value=1_048_575))
+def test_ticks_round_trip(t):
+    assert int(rad_to_ticks(ticks_to_rad(t))) == t
+
+
+def test_decode_hardware_error_bits():
+    assert decode_hardware_error(0x20) == ("overload",)
+    assert decode_hardware_error(0x01 | 0x04 | 0x08 | 0x10) == ("input_voltage", "overheating", "encoder",
+                                                                 "electrical_shock")
+    assert decode_hardware_error(0) == ()
+
+
+# -- ports -------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("port, pattern", [
+    ("sim://?clock=fast", r"clock = 'fast'; expected 'virtual' or 'wall'.*sim://\[\?bus=FILE\]"),
+    ("sim://?colour=red", r"unknown option 'colour'; expected sim://"),
+    ("sim://host/path", r"expected sim://\[\?bus=FILE\]"),
+    ("sim://?bus=/nonexistent/bus.toml", r"bus file '/nonexistent/bus.toml' not found"),
+    ("tcp://localhost:1234", r"unknown scheme"),
+    ("/dev/ttyDOESNOTEXIST0", r"'/dev/ttyDOESNOTEXIST0': cannot open at 1000000 bps"),
+])
+def test_bad_port_strings(gimbal_config, port, pattern):
+    with pytest.raises(PortOpenError, match=pattern):
+        ports.open_port(port, 1_000_000, gimbal_config)
+
+
+def test_baud_outside_sdk_whitelist(gimbal_config):
+    with pytest.raises(PortOpenError, match=r"baud rate 4500000 is not supported.*4000000"):
+        ports.open_port("sim://", 4_500_000, gimbal_config)
+
+
+def test_sim_scheme_builds_gimbal_from_config(gimbal_config):
+    op = ports.open_port("sim://?clock=virtual", 1_000_000, gimbal_config)
+    try:
+        assert sorted(op.sim_bus.ids) == [1, 2, 3]
+        assert op.sim_bus.servo(2).model == "XM430-W350"
+        assert op.clock is op.sim_bus.clock
+        assert op.clock.now() == 0.0          # a SimClock
+        assert op.timeout_margin_ms == ports.SIM_TIMEOUT_MARGIN_MS
+    finally:
+        op.close()
+        op.close()
+
+
+def test_latency_timer_warning(monkeypatch, pty_sim, gimbal_config):
+    path, _ = pty_sim
+    monkeypatch.setattr(ports, "usb_latency_timer_ms", lambda dev: 16)
+    with pytest.warns(UserWarning, match=r"latency timer is 16 ms.*echo 1 \| sudo tee /sys/bus/usb-serial"):
+        with ServoBus(gimbal_config, port=path) as b:
+            assert b.handler.timeout_margin_ms == 2 * 16 + 4
+
+
+# -- contract: connect, configure, read back -----------------------------------------------------------
+
+def test_connect_configures_and_reads_back(transport_bus, gimbal_config):
+    b = transport_bus.bus
+    for ax in gimbal_config.axis_list:
+        expected = {
+            "Operating Mode": ax.operating_mode_value, "Drive Mode": 0, "Return Delay Time": 0,
+            "Profile Velocity": int(round(ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)),
+            "Profile Acceleration": 0, "Torque Enable": 1,
+        }
+        if ax.operating_mode == "position":
+            lo, hi = ax.servo_limits_ticks()
+            expected.update({"Min Position Limit": lo, "Max Position Limit": hi})
+        for name, value in expected.items():
+            assert b.read(ax.id, name) == value, (ax.name, name)
+            if transport_bus.sim_bus is not None:   # the far side agrees
+                assert transport_bus.sim_bus.servo(ax.id).read_item(name) == value, (ax.name, name)
+    assert b.read_strategy in ("indirect", "direct")
+
+
+def test_sync_write_then_read_state(transport_bus, gimbal_config):
+    b = transport_bus.bus
+    s0 = b.read_state()
+    goal = s0.position_ticks + np.array([200, -150, 100])
+    b.write_goals_ticks(goal)
+    transport_bus.wait(0.3)
+    s1 = b.read_state()
+    np.testing.assert_allclose(s1.position_ticks, goal, atol=2)
+    assert not s1.hardware_error.any()
+    np.testing.assert_allclose(s1.position_rad, ticks_to_rad(s1.position_ticks))
+
+
+def test_goal_outside_limits_raises_and_sends_nothing(transport_bus, gimbal_config):
+    b = transport_bus.bus
+    tilt = gimbal_config.axes["tilt"]
+    lo, hi = tilt.servo_limits_ticks()
+    before = None
+    if transport_bus.sim_bus is not None:
+        before = [len(transport_bus.sim_bus.servo(i).goal_history) for i in (1, 2, 3)]
+    with pytest.raises(UnreachableError, match=r"axis 'tilt' \(servo id 2\): goal 3414 ticks.*nothing sent"):
+        b.write_goals_ticks([2048, hi + 1, 2048])
+    if before is not None:
+        assert [len(transport_bus.sim_bus.servo(i).goal_history) for i in (1, 2, 3)] == before
+
+
+def test_silent_servo_times_out_fast_and_port_not_left_busy(transport_bus):
+    _sim_only(transport_bus)
+    b = transport_bus.bus
+    transport_bus.sim_bus.faults.disconnect(2)
+    t0 = time.monotonic()
+    with pytest.raises(CommTimeoutError) as info:
+        b.read_state()
+    elapsed = time.monotonic() - t0
+    assert isinstance(info.value, TimeoutError)
+    assert isinstance(info.value.__cause__, CommError)
+    assert elapsed < 0.25, f"timeout took {elapsed:.3f} s"
+    assert b.handler.is_using is False
+    with pytest.raises(CommTimeoutError, match=r"axis 'tilt', id 2.*gimbalctl scan"):
+        b.ping(2)
+    transport_bus.sim_bus.faults.reconnect(2)
+    assert b.ping(2) == 1020
+    b.read_state()
+
+
+def test_corrupt_reply_is_retried_then_typed(transport_bus):
+    _sim_only(transport_bus)
+    b = transport_bus.bus
+    faults = transport_bus.sim_bus.faults
+    faults.corrupt_crc(id=1, count=1)
+    r0 = b.stats["retries"]
+    assert b.read(1, "Model Number") == 1020      # one retry absorbs it
+    assert b.stats["retries"] == r0 + 1
+    faults.corrupt_crc(id=1, count=1 + b.retries)
+    with pytest.raises(CorruptPacketError, match=r"corrupt or truncated reply after 3 attempt"):
+        b.read(1, "Model Number")
+    assert b.handler.is_using is False
+    faults.clear()
+    assert b.ping(1) == 1020
+
+
+def test_hardware_error_is_decoded_and_reboot_clears_it(transport_bus):
+    _sim_only(transport_bus)
+    b = transport_bus.bus
+    transport_bus.sim_bus.faults.hardware_error(2, "overload")
+    s = b.read_state()
+    assert list(s.hardware_error) == [0, 0x20, 0]
+    with pytest.raises(ServoHardwareError, match=r"axis 'tilt' \(servo id 2\).*0x20 \(Overload\)") as info:
+        b.raise_if_hardware_error(2, int(s.hardware_error[1]))
+    assert info.value.bits == ("overload",) and info.value.axis == "tilt" and info.value.status == 0x20
+    # the alert bit on ordinary replies does not break reads
+    assert b.read(2, "Model Number") == 1020
+    b.reboot("tilt", wait_s=2.0)
+    assert b.read_state().hardware_error[1] == 0
+    assert b.read(2, "Torque Enable") == 0
+    assert b.read(2, "Profile Velocity") > 0       # RAM configuration written again after the reboot
+
+
+def test_torque_off_and_on(transport_bus):
+    b = transport_bus.bus
+    b.torque(False)
+    assert [b.read(i, "Torque Enable") for i in b.ids] == [0, 0, 0]
+    b.torque(True)
+    assert [b.read(i, "Torque Enable") for i in b.ids] == [1, 1, 1]
+
+
+def test_fast_sync_read_chosen_when_supported(transport_bus):
+    _sim_only(transport_bus)
+    assert transport_bus.bus.fast_sync_read is True
+
+
+def test_normal_sync_read_fallback(gimbal_config):
+    with ServoBus(gimbal_config, port="sim://?clock=virtual", fast_read=False) as b:
+        assert b.fast_sync_read is False
+        s = b.read_state()
+        assert list(s.position_ticks) == [2048, 2048, 2048]
+
+
+# -- connect failures ----------------------------------------------------------------------------------
+
+def test_wrong_model_number_detected(tmp_path):
+    """The config says tilt is an XL430-W250; the (simulated) bus has an XM430-W350 there."""
+    cfg_file = tmp_path / "g.toml"
+    cfg_file.write_text('[axes.tilt]\nmodel = "XL430-W250"\n')
+    config = load_config(cfg_file, env={})
+    bus_file = tmp_path / "bus.toml"
+    bus_file.write_text(_sim_bus_toml([(1, "XM430-W350"), (2, "XM430-W350"), (3, "XM430-W350")]))
+    with pytest.raises(ServoModelMismatch,
+                       match=r"axis 'tilt': servo id 2 is model number 1020 \(XM430-W350\); expected 1060 "
+                             r"\(XL430-W250\)"):
+        ServoBus(config, port=f"sim://?bus={bus_file}&clock=virtual").open()
+
+
+def _sim_bus_toml(servos) -> str:
+    out = []
+    for i, model in servos:
+        out.append(f'[[servo]]\nid = {i}\nmodel = "{model}"\n')
+    return "\n".join(out)
+
+
+def test_wrong_baud_no_answer_suggests_scan(gimbal_config):
+    t0 = time.monotonic()
+    with pytest.raises(CommTimeoutError, match=r"axis 'pan': servo id 1 does not answer on sim://\?clock=virtual "
+                                               r"at 57600 bps.*gimbalctl scan"):
+        ServoBus(gimbal_config, port="sim://?clock=virtual", baud=57600).open()
+    assert time.monotonic() - t0 < 0.5
+
+
+def test_close_twice_and_context_manager(gimbal_config):
+    b = ServoBus(gimbal_config, port="sim://?clock=virtual")
+    with b:
+        assert b.ping(3) == 1020
+    b.close()
+    b.close()
+    with pytest.raises(CommError, match="not open"):
+        b.ping(1)
+
+
+def test_scan_finds_the_servos(gimbal_config):
+    with ServoBus(gimbal_config, port="sim://?clock=virtual") as b:
+        assert b.scan(range(0, 6)) == {1: 1020, 2: 1020, 3: 1020}

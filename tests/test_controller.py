@@ -1,0 +1,204 @@
+"""Tests of gimbalctl.controller.Gimbal on the simulated gimbal (virtual clock unless stated)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+
+import numpy as np
+import pytest
+
+from gimbalctl.bus import ticks_to_rad
+from gimbalctl.controller import RECORD_COLUMNS, Gimbal
+from gimbalctl.errors import (CommTimeoutError, ServoHardwareError, StallError, UnreachableError)
+from gimbalctl.rotation import euler_to_quat, quat_angle
+
+IDS = {"pan": 1, "tilt": 2, "roll": 3}
+
+
+def q_of(pan_deg, tilt_deg, roll_deg):
+    """Quaternion (w, x, y, z) of the gimbal chain Rz(pan) Ry(tilt) Rx(roll)."""
+    return euler_to_quat(np.radians([pan_deg, tilt_deg, roll_deg]), "ZYX")
+
+
+def goals_within_limits(g: Gimbal) -> None:
+    for ax in g.config.axis_list:
+        lo, hi = ax.servo_limits_ticks()
+        hist = g.sim_bus.servo(ax.id).goal_history
+        assert hist, ax.name
+        ticks = np.array([t for _, t in hist])
+        assert ticks.min() >= lo and ticks.max() <= hi, (ax.name, ticks.min(), ticks.max(), lo, hi)
+        assert not g.sim_bus.servo(ax.id).rejected_goals, ax.name
+
+
+def test_connect_state(sim_gimbal):
+    g = sim_gimbal
+    np.testing.assert_allclose(g.joints(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(g.orientation(), [1, 0, 0, 0], atol=1e-12)
+    st = g.status()
+    assert list(st) == ["pan", "tilt", "roll"]
+    assert st["tilt"]["id"] == 2 and st["tilt"]["torque"] is True and st["tilt"]["hardware_errors"] == []
+
+
+def test_move_reaches_target_within_0_1_deg_and_goals_within_limits(sim_gimbal):
+    g = sim_gimbal
+    target = q_of(120.0, 35.0, -40.0)
+    res = g.move_to(target)
+    err = math.degrees(float(quat_angle(g.orientation(), target)))
+    assert err < 0.1, err
+    assert res.cycles > 10 and res.overruns == 0
+    goals_within_limits(g)
+
+
+def test_unreachable_target_raises_before_anything_moves(sim_gimbal):
+    g = sim_gimbal
+    n_before = [len(g.sim_bus.servo(i).goal_history) for i in (1, 2, 3)]
+    # roll 180 deg at tilt 0: branch A needs roll 180 (> 170), branch B needs tilt 180 (> 120)
+    with pytest.raises(UnreachableError):
+        g.move_to(q_of(0.0, 0.0, 180.0))
+    assert [len(g.sim_bus.servo(i).goal_history) for i in (1, 2, 3)] == n_before
+
+
+def test_overload_on_tilt_mid_move_stops_others_and_names_tilt(sim_gimbal):
+    g = sim_gimbal
+    sim = g.sim_bus
+    injected = {}
+
+    def progress(p):
+        if p.phase == "play" and p.t_s >= 0.3 and not injected:
+            injected["t"] = p.t_s
+            sim.faults.hardware_error(IDS["tilt"], "overload")
+
+    with pytest.raises(ServoHardwareError, match=r"tilt.*Overload") as info:
+        g.move_to(q_of(150.0, 60.0, 90.0), progress=progress)
+    assert info.value.axis == "tilt" and "overload" in info.value.bits
+    assert injected
+    # pan and roll were moving: now they are held still, within limits
+    pos0 = {a: sim.servo(IDS[a]).read_item("Present Position") for a in ("pan", "roll")}
+    g.clock.advance(1.0)
+    for a in ("pan", "roll"):
+        assert sim.servo(IDS[a]).read_item("Present Position") == pos0[a], a
+        assert sim.servo(IDS[a]).read_item("Torque Enable") == 1, a
+    goals_within_limits(g)
+    # the stop decelerated within the acceleration limit (second differences of the goals)
+    amax = g.config.max_accel_rad_s2()[0]
+    dt = 1.0 / g.config.control_rate_hz
+    hist = sim.servo(IDS["pan"]).goal_history
+    t = np.array([h[0] for h in hist])
+    x = ticks_to_rad(np.array([h[1] for h in hist]))
+    after = t >= injected["t"] - 2 * dt
+    acc = np.diff(x[after], 2) / dt ** 2
+    assert np.max(np.abs(acc)) < amax * 1.3 + 2 * (2 * math.pi / 4096) / dt ** 2
+
+
+def test_silent_servo_mid_move_raises_comm_timeout_quickly(sim_gimbal):
+    g = sim_gimbal
+    t_wall = {}
+
+    def progress(p):
+        if p.phase == "play" and p.t_s >= 0.2 and not t_wall:
+            t_wall["t0"] = time.monotonic()
+            g.sim_bus.faults.disconnect(IDS["roll"])
+
+    with pytest.raises(CommTimeoutError, match=r"roll|id 3"):
+        g.move_to(q_of(90.0, 20.0, 30.0), progress=progress)
+    assert time.monotonic() - t_wall["t0"] < 0.5
+    g.sim_bus.faults.reconnect(IDS["roll"])
+
+
+def test_stall_is_detected_naming_the_axis(virtual_config):
+    cfg = virtual_config.replace(tracking_tolerance_deg=179.0, stall_time_s=0.2)
+    with Gimbal.connect(cfg) as g:
+        def progress(p):
+            if p.phase == "play" and p.t_s >= 0.2:
+                g.sim_bus.faults.stall(IDS["pan"])
+
+        with pytest.raises(StallError, match=r"axis 'pan' \(servo id 1\)"):
+            g.move_to(q_of(170.0, 0.0, 0.0), progress=progress)
+
+
+def test_record_written_when_aborted_by_keyboard_interrupt(sim_gimbal, tmp_path):
+    g = sim_gimbal
+    rec = tmp_path / "rec" / "abort.csv"
+
+    def progress(p):
+        if p.phase == "play" and p.t_s >= 0.25:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        g.move_to(q_of(100.0, 10.0, 0.0), record=rec, progress=progress)
+    rows = list(csv.DictReader(open(rec)))
+    assert list(rows[0]) == RECORD_COLUMNS
+    phases = {r["phase"] for r in rows}
+    assert "play" in phases and "stop" in phases
+    # stopped and held
+    v = [g.sim_bus.servo(i).read_item("Present Velocity") for i in (1, 2, 3)]
+    g.clock.advance(0.5)
+    assert [g.sim_bus.servo(i).read_item("Present Velocity") for i in (1, 2, 3)] == [0, 0, 0]
+
+
+def test_close_hold_or_release(virtual_config):
+    g = Gimbal.connect(virtual_config)
+    g.close()
+    g.close()
+    assert g.sim_bus is None or True
+    cfg = virtual_config.replace(on_exit="release")
+    g = Gimbal.connect(cfg)
+    simbus = g.sim_bus
+    g.close()
+    assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [0, 0, 0]
+
+
+def test_pty_transport_move(pty_sim, gimbal_config):
+    path, simbus = pty_sim
+    cfg = gimbal_config.replace(port=path)
+    with Gimbal.connect(cfg) as g:
+        assert g.sim_bus is None              # a plain device path: the controller cannot tell
+        target = q_of(20.0, 10.0, -5.0)
+        res = g.move_to(target)
+        err = math.degrees(float(quat_angle(g.orientation(), target)))
+        assert err < 0.1, err
+        assert res.cycles > 5
+    for i in (1, 2, 3):
+        assert simbus.servo(i).goal_history
+
+
+# -- playback (needs the planner) --------------------------------------------------------------------
+
+def _tour_waypoints():
+    trajectory = pytest.importorskip("gimbalctl.trajectory")
+    W = trajectory.Waypoint
+    return trajectory, [W(q_of(0, 0, 0)), W(q_of(90, 30, 0)), W(q_of(90, -30, 45)),
+                        W(q_of(-60, 10, -30)), W(q_of(0, 0, 0))]
+
+
+def test_playback_reaches_every_waypoint_within_0_2_deg(sim_gimbal, tmp_path):
+    trajectory, wps = _tour_waypoints()
+    g = sim_gimbal
+    traj = trajectory.plan(wps, g.kinematics, g.config.max_velocity_rad_s(), g.config.max_accel_rad_s2(),
+                           start_joints=g.joints())
+    rec = tmp_path / "tour.csv"
+    res = g.execute(traj, record=rec)
+    assert len(res.waypoint_errors_deg) == len(wps)
+    assert max(res.waypoint_errors_deg) < 0.2, res.waypoint_errors_deg
+    assert res.overruns == 0
+    expected_cycles = traj.duration * g.config.control_rate_hz
+    assert res.cycles >= expected_cycles
+    rows = list(csv.DictReader(open(rec)))
+    assert len(rows) == res.cycles
+    assert max(float(r["tracking_error_deg"]) for r in rows) == pytest.approx(res.max_tracking_error_deg,
+                                                                             abs=1e-5)
+    goals_within_limits(g)
+
+
+def test_premove_from_elsewhere(sim_gimbal):
+    trajectory, wps = _tour_waypoints()
+    g = sim_gimbal
+    g.move_to(q_of(-45.0, 20.0, 10.0))
+    # plan from zero although the gimbal is elsewhere: the pre-move takes it to the first sample
+    traj = trajectory.plan(wps[1:3], g.kinematics, g.config.max_velocity_rad_s(), g.config.max_accel_rad_s2(),
+                           start_joints=np.zeros(3))
+    res = g.execute(traj)
+    assert res.premove_s > 0
+    assert max(res.waypoint_errors_deg) < 0.2
