@@ -2,4 +2,16 @@
 
 Independent of gimbalctl by design (it must never import it), so that an encoding bug cannot
 hide by appearing on both sides of the wire.
+
+Public names: SimClock, WallClock, ServoSpec, SimulatedBus, VirtualServo, FaultInjector.
+Transports: ``sim.transport.SimPortHandler`` (in-process dynamixel_sdk PortHandler) and
+``sim.pty_server.PtyServer`` (pseudo-terminal; ``python -m sim``).
 """
+
+from .bus import DEFAULT_BUS_TOML, ServoSpec, SimulatedBus
+from .clock import SimClock, WallClock
+from .faults import FaultInjector
+from .servo import VirtualServo
+
+__all__ = ["SimClock", "WallClock", "ServoSpec", "SimulatedBus", "VirtualServo", "FaultInjector",
+           "DEFAULT_BUS_TOML"]

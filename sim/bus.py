@@ -1,0 +1,365 @@
+"""The simulated Protocol 2.0 bus: virtual servos behind one byte-in / byte-out entry point.
+
+:meth:`SimulatedBus.process` takes the bytes a host put on the wire and returns the bytes the
+servos answer.  Dispatch follows the e-manual:
+
+* Ping (also broadcast: every servo answers, ascending ID), Read, Write, Reg Write, Action,
+  Factory Reset (a broadcast with option 0xFF is not executed), Reboot, Clear (multi-turn),
+  Sync Read / Fast Sync Read, Sync Write, Bulk Read / Fast Bulk Read, Bulk Write.
+* Broadcast Read/Write/Reg Write/Action/Reboot/Factory Reset/Clear: executed, never answered.
+* Status Return Level: 0 = Ping only, 1 = Ping and reads, 2 = everything.
+* Sync/Bulk Read replies are one status packet per servo, in parameter order; a listed ID
+  that is absent is skipped and the later servos still answer (an assumption: undocumented).
+* Fast Sync/Bulk Read: one combined unstuffed packet from ID 0xFE (running CRCs).
+* A status packet leaves with the ID and baud the servo had when the instruction arrived
+  (an ID or Baud Rate write takes effect after the reply).
+* Commands through a Secondary ID are executed without reply and never reach the EEPROM.
+* A packet with a bad CRC is never executed; a unicast one to a servo with SRL 2 gets a
+  CRC Error (0x03) status.  Status packets (0x55) from other devices are ignored.
+* Only servos whose Baud Rate equals the line baud hear anything.
+* Return Delay Time and wire time are reported by :meth:`process_timed` (offsets from the end
+  of the request) for transports that model time; :meth:`process` answers at once.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .clock import WallClock
+from .faults import FaultInjector
+from .protocol import (
+    BROADCAST_ID, ERR_CRC, ERR_INSTRUCTION, MAX_ID, INST_ACTION, INST_BULK_READ, INST_BULK_WRITE,
+    INST_CLEAR, INST_FACTORY_RESET, INST_FAST_BULK_READ, INST_FAST_SYNC_READ, INST_PING,
+    INST_READ, INST_REBOOT, INST_REG_WRITE, INST_SYNC_READ, INST_SYNC_WRITE, INST_WRITE,
+    CorruptPacket, PacketParser, build_fast_status, build_status,
+)
+from .servo import VirtualServo
+
+__all__ = ["ServoSpec", "SimulatedBus", "DEFAULT_BUS_TOML"]
+
+DEFAULT_BUS_TOML = Path(__file__).resolve().parent.parent / "config" / "sim_bus.toml"
+_CLEAR_KEY = b"\x01\x44\x58\x4c\x22"
+
+
+@dataclass
+class ServoSpec:
+    """Description of one servo on the simulated bus.
+
+    ``position_ticks`` is the Present Position at power-on (Homing Offset 0); ``baud`` in bit/s
+    must be one of the model's Baud Rate values; ``items`` sets initial control-table values by
+    name (written directly, e.g. ``{"Operating Mode": 4}``); ``name`` is a label only.
+    """
+
+    id: int
+    model: str = "XM430-W350"
+    position_ticks: float = 2048
+    baud: int = 1_000_000
+    name: str = ""
+    items: dict = field(default_factory=dict)
+
+
+class SimulatedBus:
+    """A Protocol 2.0 bus of :class:`VirtualServo` objects.
+
+    ``servos=None`` gives three XM430-W350 with IDs 1, 2, 3 at 2048 ticks and 1 Mbps;
+    ``clock=None`` uses :class:`sim.clock.WallClock`.
+    """
+
+    def __init__(self, servos: list[ServoSpec] | None = None, clock=None) -> None:
+        self.clock = clock if clock is not None else WallClock()
+        if servos is None:
+            servos = [ServoSpec(1), ServoSpec(2), ServoSpec(3)]
+        seen = set()
+        self._servos: list[VirtualServo] = []
+        self.names: dict[int, str] = {}
+        for spec in servos:
+            if not isinstance(spec, ServoSpec):
+                raise TypeError(f"servos must be ServoSpec objects, got {spec!r}")
+            if spec.id in seen:
+                raise ValueError(f"duplicate servo id {spec.id} on the simulated bus")
+            seen.add(spec.id)
+            self._servos.append(VirtualServo(spec.model, spec.id, spec.position_ticks, spec.baud,
+                                             self.clock, spec.items))
+            if spec.name:
+                self.names[spec.id] = spec.name
+        self.faults = FaultInjector(self)
+        self._parser = PacketParser()
+        self.stats = {"rx_packets": 0, "rx_corrupt": 0, "tx_packets": 0}
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_toml(cls, path=None, clock=None) -> "SimulatedBus":
+        """Build a bus from a TOML description (format: config/sim_bus.toml)."""
+        path = Path(path) if path is not None else DEFAULT_BUS_TOML
+        try:
+            with path.open("rb") as f:
+                doc = tomllib.load(f)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"simulated bus file {str(path)!r} does not exist") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{path}: invalid TOML: {e}") from None
+        default_baud = doc.get("bus", {}).get("baud", 1_000_000)
+        entries = doc.get("servo")
+        if not isinstance(entries, list) or not entries:
+            raise ValueError(f"{path}: expected at least one [[servo]] table")
+        specs = []
+        allowed = {"id", "model", "position_ticks", "baud", "name", "items"}
+        for k, e in enumerate(entries):
+            unknown = set(e) - allowed
+            if unknown:
+                raise ValueError(f"{path}: [[servo]] #{k + 1}: unknown key(s) {sorted(unknown)}; "
+                                 f"expected {sorted(allowed)}")
+            if "id" not in e or not isinstance(e["id"], int) or not 0 <= e["id"] <= 252:
+                raise ValueError(f"{path}: [[servo]] #{k + 1}: 'id' must be an integer 0..252, "
+                                 f"got {e.get('id')!r}")
+            specs.append(ServoSpec(id=e["id"], model=str(e.get("model", "XM430-W350")),
+                                   position_ticks=e.get("position_ticks", 2048),
+                                   baud=int(e.get("baud", default_baud)),
+                                   name=str(e.get("name", "")), items=dict(e.get("items", {}))))
+        try:
+            return cls(specs, clock=clock)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+    # ------------------------------------------------------------------ access
+    @property
+    def servos(self) -> list[VirtualServo]:
+        return list(self._servos)
+
+    @property
+    def ids(self) -> list[int]:
+        """Current IDs (an ID write on a servo changes them), ascending."""
+        return sorted(s.id for s in self._servos)
+
+    def servo(self, id: int) -> VirtualServo:
+        """The servo that currently has ID ``id``."""
+        for s in self._servos:
+            if s.id == id:
+                return s
+        raise KeyError(f"no servo with id {id} on the simulated bus (ids: {self.ids})")
+
+    def reset_rx(self) -> None:
+        """Forget any partial packet (as after a long line idle)."""
+        self._parser.reset()
+
+    # ------------------------------------------------------------------ processing
+    def process(self, data: bytes, baud: int) -> bytes:
+        """Feed host->device bytes sent at ``baud``; return the device->host bytes."""
+        replies = self.process_timed(data, baud)
+        if not replies:
+            return b""
+        if len(replies) == 1:
+            return replies[0][1]
+        return b"".join(r[1] for r in replies)
+
+    def process_timed(self, data: bytes, baud: int) -> list[tuple[float, bytes]]:
+        """Like :meth:`process`, but each reply comes with its start time in seconds after
+        the end of the request: Return Delay Time, then one servo after the other on the wire."""
+        now = self.clock.now()
+        out: list = []
+        for pkt in self._parser.feed(data, now):
+            if isinstance(pkt, CorruptPacket):
+                self.stats["rx_corrupt"] += 1
+                self._on_corrupt(pkt, baud, out)
+            else:
+                self.stats["rx_packets"] += 1
+                self._dispatch(pkt, baud, now, out)
+        if not out:
+            return []
+        timed = []
+        cursor = 0.0
+        byte_s = 10.0 / baud
+        for k, (servo, pkt) in enumerate(out):
+            if isinstance(servo, tuple):
+                rdt = servo[0].return_delay_s
+            else:
+                rdt = servo.return_delay_s if servo is not None else 0.0
+            start = rdt if k == 0 else cursor + rdt
+            pkt = self.faults.filter(_ids_of(servo, pkt), pkt)
+            cursor = start + len(pkt) * byte_s if pkt is not None else start
+            if pkt is not None:
+                self.stats["tx_packets"] += 1
+                timed.append((start, pkt))
+        return timed
+
+    def _listening(self, baud: int, now: float):
+        faults = self.faults
+        return [s for s in self._servos
+                if s.baud == baud and now >= s.silent_until and not faults.is_disconnected(s)]
+
+    def _on_corrupt(self, pkt: CorruptPacket, baud: int, out: list) -> None:
+        if pkt.id > MAX_ID:
+            return
+        for s in self._listening(baud, self.clock.now()):
+            if s.id == pkt.id and s.srl >= 2:
+                out.append((s, build_status(s.id, s.error_byte(ERR_CRC))))
+
+    def _dispatch(self, pkt, baud: int, now: float, out: list) -> None:
+        pid = pkt.id
+        inst = pkt.instruction
+        prm = pkt.params
+        listening = self._listening(baud, now)
+        if not listening:
+            return
+        if pid == BROADCAST_ID:
+            targets = listening
+            shadows = []
+        else:
+            targets = [s for s in listening if s.id == pid]
+            shadows = [s for s in listening if s.shadow_id == pid and s.id != pid]
+        for s in targets:
+            s.advance(now)
+            s.note_comm(now)
+        for s in shadows:
+            s.advance(now)
+            s.note_comm(now)
+        bcast = pid == BROADCAST_ID
+
+        if inst == INST_PING:
+            if bcast:
+                for s in sorted(listening, key=lambda x: x.id):
+                    out.append((s, _ping_reply(s)))
+            else:
+                for s in targets:
+                    out.append((s, _ping_reply(s)))
+            return
+        if inst == INST_SYNC_WRITE or inst == INST_BULK_WRITE:
+            if bcast:
+                self._group_write(inst, prm, listening, now)
+            return
+        if inst in (INST_SYNC_READ, INST_FAST_SYNC_READ, INST_BULK_READ, INST_FAST_BULK_READ):
+            if bcast:
+                self._group_read(inst, prm, listening, now, out)
+            return
+
+        for s, via_shadow in [(s, False) for s in targets] + [(s, True) for s in shadows]:
+            sid = s.id
+            quiet = via_shadow
+
+            def answer(err, params=b"", level=2, s=s, sid=sid, quiet=quiet):
+                if not bcast and not quiet and s.srl >= level:
+                    out.append((s, build_status(sid, s.error_byte(err), params)))
+
+            if inst == INST_READ:
+                if bcast or len(prm) != 4:
+                    if not bcast:
+                        answer(ERR_INSTRUCTION, level=1)
+                    continue
+                err, data = s.read(prm[0] | (prm[1] << 8), prm[2] | (prm[3] << 8), now)
+                answer(err, data, level=1)
+            elif inst == INST_WRITE or inst == INST_REG_WRITE:
+                if len(prm) < 3:
+                    answer(ERR_INSTRUCTION)
+                    continue
+                addr = prm[0] | (prm[1] << 8)
+                if inst == INST_WRITE:
+                    err = s.write(addr, prm[2:], now, via_shadow)
+                else:
+                    err = s.reg_write(addr, prm[2:], now)
+                answer(err)
+            elif inst == INST_ACTION:
+                answer(s.action(now))
+            elif inst == INST_REBOOT:
+                answer(0)
+                s.reboot(now)
+            elif inst == INST_FACTORY_RESET:
+                option = prm[0] if len(prm) == 1 else None
+                if option is None:
+                    answer(ERR_INSTRUCTION)
+                    continue
+                if bcast and option == 0xFF:
+                    continue
+                if via_shadow:
+                    continue
+                if option not in (0xFF, 0x01, 0x02):
+                    answer(4)
+                    continue
+                answer(0)
+                s.factory_reset(option, now)
+            elif inst == INST_CLEAR:
+                if prm != _CLEAR_KEY:
+                    answer(ERR_INSTRUCTION)
+                    continue
+                answer(s.clear_multi_turn(now))
+            else:
+                answer(ERR_INSTRUCTION)
+
+    def _group_write(self, inst: int, prm: bytes, listening, now: float) -> None:
+        by_id: dict[int, list] = {}
+        for s in listening:
+            by_id.setdefault(s.id, []).append(s)
+        if inst == INST_SYNC_WRITE:
+            if len(prm) < 4:
+                return
+            addr = prm[0] | (prm[1] << 8)
+            n = prm[2] | (prm[3] << 8)
+            body = prm[4:]
+            if n == 0 or len(body) % (n + 1):
+                return
+            for k in range(0, len(body), n + 1):
+                for s in by_id.get(body[k], ()):
+                    s.write(addr, body[k + 1:k + 1 + n], now)
+        else:
+            blocks = []
+            k = 0
+            while k < len(prm):
+                if k + 5 > len(prm):
+                    return
+                n = prm[k + 3] | (prm[k + 4] << 8)
+                if k + 5 + n > len(prm):
+                    return
+                blocks.append((prm[k], prm[k + 1] | (prm[k + 2] << 8), prm[k + 5:k + 5 + n]))
+                k += 5 + n
+            for dev_id, addr, data in blocks:
+                for s in by_id.get(dev_id, ()):
+                    s.write(addr, data, now)
+
+    def _group_read(self, inst: int, prm: bytes, listening, now: float, out: list) -> None:
+        by_id: dict[int, list] = {}
+        for s in listening:
+            by_id.setdefault(s.id, []).append(s)
+        requests = []  # (id, addr, length)
+        if inst in (INST_SYNC_READ, INST_FAST_SYNC_READ):
+            if len(prm) < 5:
+                return
+            addr = prm[0] | (prm[1] << 8)
+            n = prm[2] | (prm[3] << 8)
+            requests = [(i, addr, n) for i in prm[4:]]
+        else:
+            if not prm or len(prm) % 5:
+                return
+            for k in range(0, len(prm), 5):
+                requests.append((prm[k], prm[k + 1] | (prm[k + 2] << 8), prm[k + 3] | (prm[k + 4] << 8)))
+            ids = [r[0] for r in requests]
+            if len(set(ids)) != len(ids):
+                return  # the same ID twice is not allowed: ignore the packet
+        fast = inst in (INST_FAST_SYNC_READ, INST_FAST_BULK_READ)
+        entries = []
+        members = []
+        for dev_id, addr, n in requests:
+            for s in by_id.get(dev_id, ()):
+                if s.srl < 1:
+                    continue
+                err, data = s.read(addr, n, now)
+                if fast:
+                    if len(data) != n:
+                        data = bytes(n)
+                    entries.append((s.error_byte(err), dev_id, data))
+                    members.append(s)
+                else:
+                    out.append((s, build_status(dev_id, s.error_byte(err), data)))
+        if fast and entries:
+            out.append((tuple(members), build_fast_status(entries)))
+
+
+def _ping_reply(s: VirtualServo) -> bytes:
+    mn = s.model_number
+    return build_status(s.id, s.error_byte(0), bytes((mn & 0xFF, mn >> 8, s.spec.firmware_version)))
+
+
+def _ids_of(servo, pkt: bytes):
+    if isinstance(servo, tuple):
+        return tuple(s.id for s in servo)
+    return (pkt[4],)

@@ -1,0 +1,848 @@
+"""A virtual DYNAMIXEL X-series servo: control-table semantics and profile motion on a clock.
+
+State is advanced lazily: whenever the bus hands the servo a packet, or a test calls
+:meth:`VirtualServo.read_item`, the motion is evaluated at ``clock.now()``.  Motion is an
+analytic function of time (piecewise-constant acceleration segments), so results do not depend
+on how often the servo is polled.
+
+Units: positions in ticks (pulses, 4096 per turn), velocities internally in ticks/s; the
+control table uses 0.229 rpm for velocity items and 214.577 rev/min^2 for Profile
+Acceleration (velocity-based profile) or milliseconds (time-based profile, Drive Mode bit 2).
+
+Firmware rules modelled (see /work/shared/reference/protocol2.md section 2):
+
+* EEPROM (address < 64) writable only with Torque Enable = 0 -> Access Error 0x07; writes to
+  read-only or undefined addresses -> 0x07; through the Secondary ID never to EEPROM.
+* A write covering part of a multi-byte item -> Data Length Error 0x05.
+* A value outside the item's range (or an unsupported Operating Mode / Drive Mode bit) ->
+  Data Range Error 0x04; a goal item while the Bus Watchdog has tripped -> 0x04.
+* Goal Position outside Min/Max Position Limit (Position mode), Goal Velocity above Velocity
+  Limit, Goal Current / Goal PWM above their limits -> Data Limit Error 0x06, not applied.
+* A write is atomic: all items are checked before any is stored.
+* Operating modes 3 (position), 4 (extended position), 5 (treated like 4: no current model),
+  1 (velocity); 0 and 16 hold still (no current/PWM model).
+* Drive Mode bit 0 (reverse), bit 2 (time-based profile), bit 3 (torque on by goal update).
+* Homing Offset: Present Position = actual + offset; rebasing into one turn (raw mod 4096 +
+  offset) on a change to position/extended mode, on torque-on in position mode, on reboot and
+  on Clear.
+* Velocity-based profile: trapezoid / triangle / rectangle per the e-manual formulas; a new goal
+  mid-move starts a new profile from the present position and velocity (Velocity Override).
+  Profile Velocity 0 means "no profile": the servo moves at Velocity Limit (not a teleport).
+  Profile Velocity above Velocity Limit is capped to it.
+* Hardware Error Status with Shutdown: torque off, alert bit in every status packet, Torque
+  Enable = 1 refused (Result Fail 0x01, an assumption) until Reboot.
+* Bus Watchdog, Realtime Tick, Moving / Moving Status, Reg Write / Action, Reboot,
+  Factory Reset, Clear (multi-turn), indirect data (reads).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+from .models import Item, ModelSpec, load_model
+from .protocol import (
+    ALERT_BIT, ERR_ACCESS, ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_DATA_RANGE, ERR_INSTRUCTION,
+    ERR_RESULT_FAIL,
+)
+
+__all__ = ["VirtualServo", "VEL_UNIT_TICKS_S", "ACC_UNIT_TICKS_S2", "HW_ERROR_BITS",
+           "profile_time_s"]
+
+#: 1 velocity unit (0.229 rpm) in ticks/s
+VEL_UNIT_TICKS_S = 0.229 * 4096.0 / 60.0
+#: 1 Profile Acceleration unit (214.577 rev/min^2) in ticks/s^2
+ACC_UNIT_TICKS_S2 = 214.577 * 4096.0 / 3600.0
+
+HW_ERROR_BITS = {
+    "input_voltage": 0x01,
+    "overheating": 0x04,
+    "encoder": 0x08,
+    "electrical_shock": 0x10,
+    "overload": 0x20,
+}
+
+# Addresses (identical on all X430 models)
+A_ID, A_BAUD, A_RDT, A_DRIVE, A_MODE, A_SHADOW = 7, 8, 9, 10, 11, 12
+A_HOMING, A_MOVTHR, A_TEMPLIM, A_MAXV, A_MINV, A_PWMLIM, A_CURLIM = 20, 24, 31, 32, 34, 36, 38
+A_VELLIM, A_MAXPOS, A_MINPOS, A_STARTUP, A_SHUTDOWN = 44, 48, 52, 60, 63
+A_TORQUE, A_LED, A_SRL, A_REG, A_HES = 64, 65, 68, 69, 70
+A_BW, A_GPWM, A_GCUR, A_GVEL, A_PACC, A_PVEL, A_GPOS = 98, 100, 102, 104, 108, 112, 116
+A_TICK, A_MOVING, A_MSTATUS, A_PPWM, A_PCUR, A_PVELO, A_PPOS = 120, 122, 123, 124, 126, 128, 132
+A_VTRAJ, A_PTRAJ, A_PVOLT, A_PTEMP = 136, 140, 144, 146
+DYN_LO, DYN_HI = 120, 148  # dynamic (computed) RAM region
+
+GOAL_ADDRS = (A_GPWM, A_GCUR, A_GVEL, A_GPOS)
+IN_POSITION_TICKS = 1
+INF = math.inf
+
+_S32 = struct.Struct("<i")
+_S16 = struct.Struct("<h")
+_U16 = struct.Struct("<H")
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+def plan_segments(t0: float, p0: float, v0: float, goal: float, vmax: float, amax: float):
+    """Time-optimal profile from (p0, v0) to rest at ``goal`` with |v| <= vmax, |a| <= amax.
+
+    Returns ``(segments, t_end, shape)``: segments are ``(t_start, p_start, v_start, a)``, the
+    last one at rest on the goal; shape is "rect" (amax infinite), "trap" or "tri".
+    A motion away from the goal, or one that cannot stop in time, first brakes to rest and
+    then runs a rest-to-rest profile (what a trapezoidal generator does on Velocity Override).
+    """
+    segs = []
+    t, p, v = t0, float(p0), float(v0)
+    goal = float(goal)
+    if amax == INF:
+        d = goal - p
+        if d == 0:
+            return [(t, goal, 0.0, 0.0)], t, "rect"
+        dur = abs(d) / vmax
+        return [(t, p, _sign(d) * vmax, 0.0), (t + dur, goal, 0.0, 0.0)], t + dur, "rect"
+    d = goal - p
+    if v != 0.0 and (_sign(v) != _sign(d) or v * v / (2 * amax) > abs(d) + 1e-9):
+        td = abs(v) / amax
+        a = -_sign(v) * amax
+        segs.append((t, p, v, a))
+        p += v * td + 0.5 * a * td * td
+        t += td
+        v = 0.0
+        d = goal - p
+    if abs(d) < 1e-9:
+        segs.append((t, goal, 0.0, 0.0))
+        return segs, t, "tri"
+    s = _sign(d)
+    u = v * s
+    dist = abs(d)
+    shape = "trap"
+    if u > vmax:
+        ta = (u - vmax) / amax
+        segs.append((t, p, v, -s * amax))
+        p += s * (u * ta - 0.5 * amax * ta * ta)
+        t += ta
+        peak = vmax
+        cruise = max(0.0, abs(goal - p) - vmax * vmax / (2 * amax))
+    else:
+        full = (2 * vmax * vmax - u * u) / (2 * amax)
+        if full <= dist:
+            peak = vmax
+            cruise = dist - full
+        else:
+            peak = math.sqrt((2 * amax * dist + u * u) / 2)
+            cruise = 0.0
+            shape = "tri"
+        ta = (peak - u) / amax
+        if ta > 0:
+            segs.append((t, p, s * u, s * amax))
+            p += s * (u * ta + 0.5 * amax * ta * ta)
+            t += ta
+    if cruise > 0:
+        segs.append((t, p, s * peak, 0.0))
+        t += cruise / peak
+        p += s * cruise
+    td = peak / amax
+    segs.append((t, p, s * peak, -s * amax))
+    t += td
+    segs.append((t, goal, 0.0, 0.0))
+    return segs, t, shape
+
+
+def profile_time_s(delta_ticks: float, pv: int, pa: int, *, time_based: bool = False,
+                   velocity_limit: int = 1023) -> float:
+    """The e-manual's rest-to-rest move time in seconds, for tests and planning.
+
+    Velocity-based: V = PV x 0.229 rpm, A = PA x 214.577 rev/min^2; trapezoid
+    t3 = V/A + |d|/V when |d| >= V^2/A, else triangle 2 sqrt(|d|/A); PA = 0: |d|/V.
+    Time-based: t3 = PV ms (PA ms is the acceleration time).
+    """
+    d = abs(delta_ticks)
+    if time_based and pv > 0:
+        return pv / 1000.0 if d > 0 else 0.0
+    units = min(pv, velocity_limit) if pv > 0 else velocity_limit
+    vmax = units * VEL_UNIT_TICKS_S
+    if pa == 0:
+        return d / vmax
+    amax = pa * ACC_UNIT_TICKS_S2
+    if d >= vmax * vmax / amax:
+        return vmax / amax + d / vmax
+    return 2 * math.sqrt(d / amax)
+
+
+class VirtualServo:
+    """One simulated X-series servo with its control table.
+
+    Public: ``id``, ``model``, ``spec``, ``read_item(name_or_addr)``, ``write_item(name, value)``
+    (direct, bypasses protocol checks), ``goal_history`` [(time_s, goal_ticks)],
+    ``rejected_goals`` [(time_s, goal_ticks, error_code)], ``stall_overload_s``,
+    ``boot_time_s`` (silence after Reboot / Factory Reset, default 0).
+    """
+
+    def __init__(self, model: str = "XM430-W350", id: int = 1, position_ticks: float = 2048,
+                 baud: int = 1_000_000, clock=None, items: dict | None = None) -> None:
+        if clock is None:
+            from .clock import WallClock
+            clock = WallClock()
+        self.spec: ModelSpec = load_model(model)
+        self.clock = clock
+        if not 0 <= int(id) <= 252:
+            raise ValueError(f"servo id must be 0..252, got {id!r}")
+        t = clock.now()
+        self.mem = bytearray(self.spec.table_size)
+        self._reset_eeprom(keep=())
+        self.mem[A_ID] = int(id)
+        self.mem[A_BAUD] = self.spec.baud_value(baud)
+        self._turn = 0
+        self._segs = [(t, float(position_ticks), 0.0, 0.0)]
+        self._prof_end = t
+        self._prof_type = 0
+        self._t = t
+        self.goal_history: list[tuple[float, int]] = []
+        self.rejected_goals: list[tuple[float, int, int]] = []
+        self.stall_overload_s = 2.0
+        self.boot_time_s = 0.0
+        self.silent_until = -INF
+        self._stalled = False
+        self._stall_since = None
+        self._registered = None
+        self._boot(t, rebase=False)
+        for name, value in (items or {}).items():
+            self.write_item(name, value)
+
+    # ------------------------------------------------------------------ basics
+    @property
+    def id(self) -> int:
+        return self.mem[A_ID]
+
+    @property
+    def model(self) -> str:
+        return self.spec.name
+
+    @property
+    def model_number(self) -> int:
+        return self.spec.model_number
+
+    @property
+    def baud(self) -> int:
+        """Current line speed in bit/s (from the Baud Rate item)."""
+        return self.spec.baud_rates[self.mem[A_BAUD]]
+
+    @property
+    def srl(self) -> int:
+        return self.mem[A_SRL]
+
+    @property
+    def return_delay_s(self) -> float:
+        return self.mem[A_RDT] * 2e-6
+
+    @property
+    def shadow_id(self) -> int:
+        return self.mem[A_SHADOW]
+
+    @property
+    def stalled(self) -> bool:
+        return self._stalled
+
+    def error_byte(self, err: int) -> int:
+        """Status error byte: error number, plus the alert bit while Hardware Error Status != 0."""
+        return err | ALERT_BIT if self.mem[A_HES] else err
+
+    def __repr__(self) -> str:
+        return f"VirtualServo(id={self.id}, model={self.model!r})"
+
+    def _u32(self, addr: int) -> int:
+        return _S32.unpack_from(self.mem, addr)[0]
+
+    def _put_item(self, it: Item, value: int) -> None:
+        self.mem[it.addr:it.addr + it.size] = it.encode(value)
+
+    def _get(self, addr: int) -> int:
+        return self.spec.by_addr[addr].decode(self.mem[addr:addr + self.spec.by_addr[addr].size])
+
+    def _has(self, addr: int) -> bool:
+        return addr in self.spec.by_addr
+
+    def _reset_eeprom(self, keep=()) -> None:
+        saved = {a: bytes(self.mem[a:a + 1]) for a in keep}
+        for it in self.spec.items:
+            if it.eeprom:
+                self._put_item(it, it.default)
+        for a, b in saved.items():
+            self.mem[a:a + 1] = b
+
+    def _reset_ram(self) -> None:
+        for it in self.spec.items:
+            if not it.eeprom:
+                self._put_item(it, it.default)
+        self._put_item(self.spec.by_addr[A_GPWM], self._get(A_PWMLIM))
+        if self._has(A_GCUR):
+            self._put_item(self.spec.by_addr[A_GCUR], self._get(A_CURLIM))
+
+    def _boot(self, t: float, rebase: bool = True) -> None:
+        p, _ = self._eval(t)
+        phys = self._phys_from_present(p)
+        self._reset_ram()
+        self._boot_t = t
+        self._last_comm = t
+        self._registered = None
+        self._stall_since = None
+        self._hold(t, p)
+        if rebase:
+            self._rebase(t, phys)
+        _S32.pack_into(self.mem, A_GPOS, int(math.floor(self._eval(t)[0] + 0.5)))
+        if self.mem[A_STARTUP] & 0x01:
+            self._torque_on(t)
+
+    # ------------------------------------------------------------------ coordinates
+    def _dir(self) -> int:
+        return -1 if self.mem[A_DRIVE] & 0x01 else 1
+
+    def _phys_from_present(self, p: float) -> float:
+        return self._dir() * (p - self._u32(A_HOMING) + self._turn)
+
+    def _present_from_phys(self, phys: float) -> float:
+        return self._dir() * phys - self._turn + self._u32(A_HOMING)
+
+    def _rebase(self, t: float, phys: float | None = None) -> None:
+        """Present Position := (raw mod 4096) + Homing Offset (motion is held)."""
+        if phys is None:
+            phys = self._phys_from_present(self._eval(t)[0])
+        raw = self._dir() * phys
+        self._turn = int(math.floor(round(raw, 6) / 4096.0)) * 4096
+        self._hold(t, self._present_from_phys(phys))
+
+    # ------------------------------------------------------------------ motion
+    def _eval(self, t: float):
+        segs = self._segs
+        i = len(segs) - 1
+        while i > 0 and segs[i][0] > t:
+            i -= 1
+        t0, p0, v0, a = segs[i]
+        dt = t - t0
+        if dt <= 0:
+            return p0, v0
+        if a == 0.0:
+            return p0 + v0 * dt, v0
+        return p0 + v0 * dt + 0.5 * a * dt * dt, v0 + a * dt
+
+    def _hold(self, t: float, p: float) -> None:
+        self._segs = [(t, float(p), 0.0, 0.0)]
+        self._prof_end = t
+
+    def _freeze(self, t: float) -> None:
+        self._hold(t, self._eval(t)[0])
+
+    def _position_mode(self) -> bool:
+        return self.mem[A_MODE] in (3, 4, 5)
+
+    def _vel_limit_units(self) -> int:
+        vl = self._u32(A_VELLIM)
+        return vl if vl > 0 else self.spec.max_speed_units
+
+    def _start_position_profile(self, t: float, goal: int) -> None:
+        p, v = self._eval(t)
+        if self._stalled:
+            self._hold(t, p)
+            if abs(goal - p) > IN_POSITION_TICKS and self._stall_since is None:
+                self._stall_since = t
+            return
+        pv = self._u32(A_PVEL)
+        pa = self._u32(A_PACC)
+        vl = self._vel_limit_units()
+        d = abs(goal - p)
+        if pv == 0:
+            vmax = vl * VEL_UNIT_TICKS_S
+            amax = pa * ACC_UNIT_TICKS_S2 if (pa and not self.mem[A_DRIVE] & 0x04) else INF
+            ptype = 0
+        elif self.mem[A_DRIVE] & 0x04:  # time-based: PV = total time, PA = accel time (ms)
+            t3 = pv / 1000.0
+            t1 = min(pa, pv // 2) / 1000.0
+            if d == 0:
+                self._hold(t, p)
+                return
+            if t1 == 0:
+                vmax, amax = d / t3, INF
+            else:
+                vmax = d / (t3 - t1)
+                amax = vmax / t1
+            ptype = None
+        else:
+            vmax = min(pv, vl) * VEL_UNIT_TICKS_S
+            amax = pa * ACC_UNIT_TICKS_S2 if pa else INF
+            ptype = None
+        segs, t_end, shape = plan_segments(t, p, v, goal, vmax, amax)
+        if ptype is None:
+            ptype = {"rect": 1, "trap": 3, "tri": 2}[shape]
+        self._segs = segs
+        self._prof_end = t_end
+        self._prof_type = ptype
+
+    def _start_velocity_profile(self, t: float) -> None:
+        p, v = self._eval(t)
+        if self._stalled:
+            self._hold(t, p)
+            if self._u32(A_GVEL) != 0 and self._stall_since is None:
+                self._stall_since = t
+            return
+        target = self._u32(A_GVEL) * VEL_UNIT_TICKS_S
+        pa = self._u32(A_PACC)
+        if pa == 0 or v == target:
+            self._segs = [(t, p, target, 0.0)]
+            self._prof_end = t
+            self._prof_type = 1 if pa == 0 else 3
+            return
+        amax = pa * ACC_UNIT_TICKS_S2
+        ta = abs(target - v) / amax
+        a = _sign(target - v) * amax
+        self._segs = [(t, p, v, a), (t + ta, p + v * ta + 0.5 * a * ta * ta, target, 0.0)]
+        self._prof_end = t + ta
+        self._prof_type = 3
+
+    def _torque_on(self, t: float) -> None:
+        self.mem[A_TORQUE] = 1
+        self._last_comm = t
+        if self.mem[A_MODE] == 3:
+            self._rebase(t)
+        p = self._eval(t)[0]
+        self._hold(t, p)
+        _S32.pack_into(self.mem, A_GPOS, int(math.floor(p + 0.5)))
+        if self.mem[A_MODE] == 1 and self._u32(A_GVEL) != 0:
+            self._start_velocity_profile(t)
+
+    def _torque_off(self, t: float) -> None:
+        self.mem[A_TORQUE] = 0
+        self._freeze(t)
+        self._stall_since = None
+
+    def _raise_hw(self, bits: int, t: float) -> None:
+        self.mem[A_HES] |= bits
+        if self.mem[A_HES] & self.mem[A_SHUTDOWN] and self.mem[A_TORQUE]:
+            self._torque_off(t)
+
+    def _shutdown_latched(self) -> bool:
+        return bool(self.mem[A_HES] & self.mem[A_SHUTDOWN])
+
+    # ------------------------------------------------------------------ time
+    def _next_event(self):
+        best = None
+        if self.mem[A_TORQUE]:
+            bw = self.mem[A_BW]
+            if 1 <= bw <= 127:
+                best = (self._last_comm + bw * 0.020, "watchdog")
+            if self._stalled and self._stall_since is not None:
+                te = self._stall_since + self.stall_overload_s
+                if best is None or te < best[0]:
+                    best = (te, "overload")
+        return best
+
+    def advance(self, now: float | None = None) -> None:
+        """Bring the servo's state up to ``now`` (default ``clock.now()``), handling events."""
+        if now is None:
+            now = self.clock.now()
+        if now <= self._t:
+            return
+        mem = self.mem
+        while mem[A_TORQUE] and (mem[A_BW] or self._stalled):
+            ev = self._next_event()
+            if ev is None or ev[0] > now:
+                break
+            te, kind = ev
+            te = max(te, self._t)
+            if kind == "watchdog":
+                self._freeze(te)
+                self.mem[A_BW] = 0xFF
+                _S32.pack_into(self.mem, A_PACC, 0)
+                _S32.pack_into(self.mem, A_PVEL, 0)
+            else:
+                self._stall_since = None
+                self._raise_hw(HW_ERROR_BITS["overload"], te)
+                if self.mem[A_TORQUE]:  # overload not in the Shutdown mask: keep trying
+                    self._stall_since = te
+            self._t = te
+        self._t = now
+        segs = self._segs
+        if len(segs) > 1 and segs[1][0] <= now:
+            i = len(segs) - 1
+            while segs[i][0] > now:
+                i -= 1
+            del segs[:i]
+
+    def note_comm(self, t: float) -> None:
+        """An instruction packet for this servo arrived (feeds the Bus Watchdog)."""
+        self._last_comm = t
+
+    def _refresh(self, t: float, lo: int = DYN_LO, hi: int = DYN_HI) -> None:
+        """Write the computed items overlapping [lo, hi) into the table."""
+        mem = self.mem
+        p, v = self._eval(t)
+        pi = int(math.floor(p + 0.5))
+        vi = int(math.floor(v / VEL_UNIT_TICKS_S + 0.5))
+        _S32.pack_into(mem, A_PPOS, pi)
+        _S32.pack_into(mem, A_PTRAJ, pi)
+        _S32.pack_into(mem, A_PVELO, vi)
+        _S32.pack_into(mem, A_VTRAJ, vi)
+        if lo >= A_PVELO:
+            return
+        ongoing = t < self._prof_end
+        torque = mem[A_TORQUE]
+        posmode = mem[A_MODE] in (3, 4, 5)
+        goal = _S32.unpack_from(mem, A_GPOS)[0]
+        err = abs(goal - pi)
+        straining = bool(self._stalled and torque and (
+            (posmode and err > IN_POSITION_TICKS) or (mem[A_MODE] == 1 and self._u32(A_GVEL) != 0)))
+        moving = ongoing or abs(vi) > self._u32(A_MOVTHR) or straining
+        mem[A_MOVING] = 1 if moving else 0
+        status = 0
+        if posmode and torque and err <= IN_POSITION_TICKS and not ongoing:
+            status |= 0x01
+        if ongoing:
+            status |= 0x02
+        if straining and posmode:
+            status |= 0x08
+        status |= (self._prof_type & 0x3) << 4
+        mem[A_MSTATUS] = status
+        _U16.pack_into(mem, A_TICK, int((t - self._boot_t) * 1000.0) % 32768)
+        if straining:
+            load = self._get(A_CURLIM) if self._has(A_CURLIM) else 1000
+            _S16.pack_into(mem, A_PCUR, load)
+            _S16.pack_into(mem, A_PPWM, self._get(A_PWMLIM))
+        else:
+            _S16.pack_into(mem, A_PCUR, 0)
+            _S16.pack_into(mem, A_PPWM, 0)
+
+    # ------------------------------------------------------------------ protocol access
+    def read(self, addr: int, length: int, now: float | None = None):
+        """Protocol Read: returns ``(error_number, data)``; data is empty on error."""
+        spec = self.spec
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        end = addr + length
+        if length <= 0:
+            return ERR_DATA_LENGTH, b""
+        if addr >= spec.table_size or end > spec.table_size or spec.owner[addr] is None:
+            return ERR_ACCESS, b""
+        if addr < DYN_HI and end > DYN_LO:
+            self._refresh(now, addr, end)
+        data = bytes(self.mem[addr:end])
+        if (addr < 252 and end > 224) or end > 634:
+            data = self._indirect_read(addr, data, now)
+        return 0, data
+
+    def _indirect_read(self, addr: int, data: bytes, now: float) -> bytes:
+        out = bytearray(data)
+        refreshed = False
+        for i in range(len(out)):
+            a = addr + i
+            if 224 <= a < 252:
+                slot = 168 + 2 * (a - 224)
+            elif 634 <= a < 662:
+                slot = 578 + 2 * (a - 634)
+            else:
+                continue
+            target = _U16.unpack_from(self.mem, slot)[0]
+            if DYN_LO <= target < DYN_HI and not refreshed:
+                self._refresh(now)
+                refreshed = True
+            if 0 <= target < len(self.mem) and not (224 <= target < 252 or 634 <= target < 662):
+                out[i] = self.mem[target]
+        return bytes(out)
+
+    def check_write(self, addr: int, data: bytes, via_shadow: bool = False):
+        """Validate a write without applying it: ``(error_number, [(item, value), ...])``."""
+        spec = self.spec
+        n = len(data)
+        if n == 0:
+            return ERR_DATA_LENGTH, None
+        end = addr + n
+        if addr < 0 or end > spec.table_size:
+            return ERR_ACCESS, None
+        owner = spec.owner
+        first = owner[addr]
+        if first is None:
+            return ERR_ACCESS, None
+        if first.addr != addr:
+            return ERR_DATA_LENGTH, None
+        last = owner[end - 1]
+        if last is not None and last.addr + last.size != end:
+            return ERR_DATA_LENGTH, None
+        vals = []
+        a = addr
+        while a < end:
+            it = owner[a]
+            if it is None:
+                a += 1
+                continue
+            o = a - addr
+            vals.append((it, it.decode(data[o:o + it.size])))
+            a += it.size
+        mem = self.mem
+        torque = mem[A_TORQUE]
+        for it, _ in vals:
+            if not it.writable or (it.eeprom and (torque or via_shadow)):
+                return ERR_ACCESS, None
+        new = {it.addr: v for it, v in vals}
+        bw_tripped = mem[A_BW] == 0xFF and A_BW not in new
+        for it, v in vals:
+            if v < it.min or v > it.max:
+                return ERR_DATA_RANGE, None
+            ad = it.addr
+            if ad == A_MODE and v not in spec.operating_modes:
+                return ERR_DATA_RANGE, None
+            if ad == A_DRIVE and v & ~0x0D:
+                return ERR_DATA_RANGE, None
+            if bw_tripped and ad in GOAL_ADDRS:
+                return ERR_DATA_RANGE, None
+
+        def cur(ad):
+            return new[ad] if ad in new else self._get(ad)
+
+        for it, v in vals:
+            ad = it.addr
+            if ad == A_GPOS and cur(A_MODE) == 3:
+                if not cur(A_MINPOS) <= v <= cur(A_MAXPOS):
+                    return ERR_DATA_LIMIT, None
+            elif ad == A_GVEL and abs(v) > cur(A_VELLIM):
+                return ERR_DATA_LIMIT, None
+            elif ad == A_GCUR and abs(v) > cur(A_CURLIM):
+                return ERR_DATA_LIMIT, None
+            elif ad == A_GPWM and abs(v) > cur(A_PWMLIM):
+                return ERR_DATA_LIMIT, None
+            elif ad == A_TORQUE and v == 1 and self._shutdown_latched():
+                return ERR_RESULT_FAIL, None
+        return 0, vals
+
+    def write(self, addr: int, data: bytes, now: float | None = None, via_shadow: bool = False) -> int:
+        """Protocol Write: validate, then apply atomically; returns the error number (0 = ok)."""
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        data = bytes(data)
+        if addr == A_GPOS and len(data) == 4:
+            return self._write_goal_position(data, now)
+        err, vals = self.check_write(addr, data, via_shadow)
+        if err:
+            if addr <= A_GPOS and addr + len(data) >= A_GPOS + 4:
+                o = A_GPOS - addr
+                self.rejected_goals.append((now, _S32.unpack(data[o:o + 4])[0], err))
+            return err
+        self._apply(vals, now)
+        return 0
+
+    def _write_goal_position(self, data: bytes, t: float) -> int:
+        """Fast path of :meth:`write` for a lone 4-byte Goal Position (the streaming case);
+        the same checks and effects as the general path."""
+        mem = self.mem
+        goal = _S32.unpack(data)[0]
+        err = 0
+        if not -1048575 <= goal <= 1048575 or mem[A_BW] == 0xFF:
+            err = ERR_DATA_RANGE
+        elif mem[A_MODE] == 3 and not (_S32.unpack_from(mem, A_MINPOS)[0] <= goal
+                                       <= _S32.unpack_from(mem, A_MAXPOS)[0]):
+            err = ERR_DATA_LIMIT
+        if err:
+            self.rejected_goals.append((t, goal, err))
+            return err
+        mem[A_GPOS:A_GPOS + 4] = data
+        self.goal_history.append((t, goal))
+        if not mem[A_TORQUE]:
+            if not (mem[A_DRIVE] & 0x08) or self._shutdown_latched():
+                return 0
+            self._torque_on(t)
+            mem[A_GPOS:A_GPOS + 4] = data
+        if mem[A_MODE] in (3, 4, 5):
+            segs = self._segs
+            if len(segs) == 1 and segs[0][1] == goal and segs[0][2] == 0.0 and not self._stalled:
+                return 0  # already at rest on this goal
+            self._start_position_profile(t, goal)
+        return 0
+
+    def _apply(self, vals, t: float) -> None:
+        mem = self.mem
+        p_before = self._eval(t)[0]
+        phys = self._phys_from_present(p_before)
+        old_mode, old_torque, old_drive = mem[A_MODE], mem[A_TORQUE], mem[A_DRIVE]
+        old_homing = self._u32(A_HOMING)
+        for it, v in vals:
+            self._put_item(it, v)
+        addrs = [it.addr for it, _ in vals]
+        wrote = set(addrs)
+        if (mem[A_DRIVE] & 1) != (old_drive & 1) or self._u32(A_HOMING) != old_homing:
+            if old_torque:  # cannot happen through the protocol (EEPROM lock)
+                self._freeze(t)
+            self._hold(t, self._present_from_phys(phys))
+        if A_MODE in wrote and mem[A_MODE] != old_mode:
+            _S32.pack_into(mem, A_PVEL, 0)
+            _S32.pack_into(mem, A_PACC, 0)
+            self._put_item(self.spec.by_addr[A_GPWM], self._get(A_PWMLIM))
+            if self._has(A_GCUR):
+                self._put_item(self.spec.by_addr[A_GCUR], self._get(A_CURLIM))
+            if mem[A_MODE] in (3, 4):
+                self._rebase(t)
+        if A_BW in wrote:
+            self._last_comm = t
+        if A_TORQUE in wrote:
+            if mem[A_TORQUE] and not old_torque:
+                mem[A_TORQUE] = 0
+                self._torque_on(t)
+            elif not mem[A_TORQUE] and old_torque:
+                mem[A_TORQUE] = 1
+                self._torque_off(t)
+        if A_GPOS in wrote:
+            goal = _S32.unpack_from(mem, A_GPOS)[0]
+            self.goal_history.append((t, goal))
+            if not mem[A_TORQUE] and mem[A_DRIVE] & 0x08 and not self._shutdown_latched():
+                self._torque_on(t)
+                _S32.pack_into(mem, A_GPOS, goal)
+            if mem[A_TORQUE] and self._position_mode():
+                self._start_position_profile(t, goal)
+        if A_GVEL in wrote and mem[A_TORQUE] and mem[A_MODE] == 1:
+            self._start_velocity_profile(t)
+
+    def reg_write(self, addr: int, data: bytes, now: float | None = None) -> int:
+        """Reg Write: validate now, store for Action; sets Registered Instruction (69)."""
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        err, _ = self.check_write(addr, bytes(data))
+        if err:
+            return err
+        self._registered = (addr, bytes(data))
+        self.mem[A_REG] = 1
+        return 0
+
+    def action(self, now: float | None = None) -> int:
+        """Action: execute the registered write (Instruction Error if none)."""
+        if now is None:
+            now = self.clock.now()
+        if self._registered is None:
+            return ERR_INSTRUCTION
+        addr, data = self._registered
+        self._registered = None
+        self.mem[A_REG] = 0
+        return self.write(addr, data, now)
+
+    def reboot(self, now: float | None = None) -> None:
+        """Reboot: RAM to defaults, torque off, errors cleared, position rebased, tick from 0."""
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        self._freeze(now)
+        self._boot(now)
+        self.silent_until = now + self.boot_time_s
+
+    def factory_reset(self, option: int, now: float | None = None) -> int:
+        """Factory Reset (0xFF all, 0x01 all but ID, 0x02 all but ID and baud), then reboot."""
+        if option not in (0xFF, 0x01, 0x02):
+            return ERR_DATA_RANGE
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        p = self._eval(now)[0]
+        phys = self._phys_from_present(p)
+        keep = {0xFF: (), 0x01: (A_ID,), 0x02: (A_ID, A_BAUD)}[option]
+        self._reset_eeprom(keep)
+        self._turn = 0
+        self._hold(now, self._present_from_phys(phys))
+        self.reboot(now)
+        return 0
+
+    def clear_multi_turn(self, now: float | None = None) -> int:
+        """Clear (0x10): Present Position back into one turn; Result Fail while moving."""
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        self._refresh(now)
+        if self.mem[A_MOVING]:
+            return ERR_RESULT_FAIL
+        self._rebase(now)
+        if self.mem[A_TORQUE]:
+            _S32.pack_into(self.mem, A_GPOS, int(math.floor(self._eval(now)[0] + 0.5)))
+        return 0
+
+    # ------------------------------------------------------------------ test / fault API
+    def read_item(self, name_or_addr) -> int:
+        """Decoded value of one item (signed where signed), at ``clock.now()``."""
+        it = self.spec.item(name_or_addr)
+        err, data = self.read(it.addr, it.size)
+        if err:
+            raise KeyError(f"{self.model} id {self.id}: cannot read {it.name!r} (error {err})")
+        return it.decode(data)
+
+    def write_item(self, name, value: int) -> None:
+        """Set an item directly, bypassing access/range/limit checks (test setup).
+
+        Side effects still apply (torque, mode, goal -> motion).  Special cases:
+        "Present Position" teleports the shaft; "Hardware Error Status" raises those bits
+        (with shutdown); "Present Temperature" / "Present Input Voltage" set the sensor value and
+        raise Overheating / Input Voltage when outside the limits.
+        """
+        it = self.spec.item(name)
+        t = self.clock.now()
+        self.advance(t)
+        v = int(value)
+        if it.addr == A_PPOS:
+            self._hold(t, float(v))
+            if self.mem[A_TORQUE]:
+                _S32.pack_into(self.mem, A_GPOS, v)
+            return
+        if it.addr == A_HES:
+            self._raise_hw(v & 0xFF, t)
+            return
+        if it.addr == A_PTEMP:
+            self.mem[A_PTEMP] = v & 0xFF
+            if v > self.mem[A_TEMPLIM]:
+                self._raise_hw(HW_ERROR_BITS["overheating"], t)
+            return
+        if it.addr == A_PVOLT:
+            _U16.pack_into(self.mem, A_PVOLT, v & 0xFFFF)
+            if not self._get(A_MINV) <= v <= self._get(A_MAXV):
+                self._raise_hw(HW_ERROR_BITS["input_voltage"], t)
+            return
+        if not it.writable:
+            self._put_item(it, v)
+            return
+        self._apply([(it, v)], t)
+
+    def hardware_error(self, kind: str, now: float | None = None) -> None:
+        """Raise a hardware error now: kind in HW_ERROR_BITS (shutdown if in the mask)."""
+        try:
+            bits = HW_ERROR_BITS[kind]
+        except KeyError:
+            raise ValueError(f"hardware error kind must be one of {sorted(HW_ERROR_BITS)}, got {kind!r}") from None
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        if kind == "overheating":
+            self.mem[A_PTEMP] = min(255, self.mem[A_TEMPLIM] + 5)
+        self._raise_hw(bits, now)
+
+    def set_stalled(self, stalled: bool, now: float | None = None) -> None:
+        """Block (or free) the shaft: a blocked axis does not move; trying to move for
+        ``stall_overload_s`` raises Overload."""
+        if now is None:
+            now = self.clock.now()
+        self.advance(now)
+        stalled = bool(stalled)
+        if stalled == self._stalled:
+            return
+        if stalled:
+            self._freeze(now)
+            self._stalled = True
+            if self.mem[A_TORQUE]:
+                if self._position_mode():
+                    goal = _S32.unpack_from(self.mem, A_GPOS)[0]
+                    if abs(goal - self._eval(now)[0]) > IN_POSITION_TICKS:
+                        self._stall_since = now
+                elif self.mem[A_MODE] == 1 and self._u32(A_GVEL) != 0:
+                    self._stall_since = now
+        else:
+            self._stalled = False
+            self._stall_since = None
+            if self.mem[A_TORQUE]:
+                if self._position_mode():
+                    self._start_position_profile(now, _S32.unpack_from(self.mem, A_GPOS)[0])
+                elif self.mem[A_MODE] == 1:
+                    self._start_velocity_profile(now)

@@ -1,0 +1,102 @@
+"""In-process transport: a dynamixel_sdk PortHandler whose "serial port" is a SimulatedBus.
+
+The SDK's PacketHandler and Group* classes use :class:`SimPortHandler` unchanged.  A write
+is handed to the bus at once and the reply bytes are queued for the SDK's next reads: no
+threads and no wall-clock waits.  Only servos whose Baud Rate equals the port's baud answer
+(``setBaudRate`` changes the port's baud as on a real adapter).  A latency fault
+(``bus.faults.set_latency``) holds replies back for that many seconds of wall time, which is
+the clock the SDK's timeouts use.
+"""
+
+from __future__ import annotations
+
+import time
+
+from dynamixel_sdk import PortHandler
+
+__all__ = ["SimPortHandler", "SimSerial"]
+
+
+class SimSerial:
+    """The five members of a pyserial object that PortHandler uses, backed by a bus."""
+
+    def __init__(self, bus, port: "SimPortHandler") -> None:
+        self._bus = bus
+        self._port = port
+        self._rx = bytearray()
+        self._pending: list[tuple[float, bytes]] = []  # (due monotonic time, bytes)
+        self.is_open = True
+        self.tx_log: list[bytes] | None = None  # set to [] to record every write
+
+    def write(self, data) -> int:
+        if not self.is_open:
+            raise OSError("SimSerial: write on a closed port")
+        raw = bytes(data)
+        if self.tx_log is not None:
+            self.tx_log.append(raw)
+        reply = self._bus.process(raw, self._port.baudrate)
+        if reply:
+            latency = self._bus.faults.latency_s
+            if latency > 0:
+                self._pending.append((time.monotonic() + latency, reply))
+            else:
+                self._rx += reply
+        return len(raw)
+
+    def _release(self) -> None:
+        if self._pending:
+            now = time.monotonic()
+            keep = []
+            for due, data in self._pending:
+                if due <= now:
+                    self._rx += data
+                else:
+                    keep.append((due, data))
+            self._pending = keep
+
+    def read(self, size: int = 1) -> bytes:
+        if self._pending:
+            self._release()
+        rx = self._rx
+        if not rx:
+            return b""
+        if size >= len(rx):
+            data = bytes(rx)
+            rx.clear()
+            return data
+        data = bytes(rx[:size])
+        del rx[:size]
+        return data
+
+    @property
+    def in_waiting(self) -> int:
+        self._release()
+        return len(self._rx)
+
+    def reset_input_buffer(self) -> None:
+        self._release()
+        self._rx.clear()
+
+    def close(self) -> None:
+        self.is_open = False
+        self._rx.clear()
+        self._pending.clear()
+
+
+class SimPortHandler(PortHandler):
+    """``dynamixel_sdk.PortHandler`` connected in-process to a :class:`sim.bus.SimulatedBus`.
+
+    ``SimPortHandler(bus, port_name="sim://")``; then ``openPort()`` / ``setBaudRate()`` as usual.
+    """
+
+    def __init__(self, bus, port_name: str = "sim://") -> None:
+        super().__init__(port_name)
+        self.bus = bus
+
+    def setupPort(self, cflag_baud):  # noqa: N802 (SDK naming)
+        if self.is_open:
+            self.closePort()
+        self.ser = SimSerial(self.bus, self)
+        self.is_open = True
+        self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
+        return True
