@@ -51,6 +51,7 @@ _MAX_ANGLE_STEP = math.radians(0.5)      # path samples: <= 0.5 deg of rotation 
 _MAX_JOINT_STEP = math.radians(0.5)      # and <= 0.5 deg of any joint apart (refined near the pole)
 _MIN_INTERVALS = 4                       # per segment / piece between stops
 _DEFAULT_SAMPLE_DT = 0.01
+_BIG = 1e300                             # "no bound" that keeps 0 * bound finite
 
 
 # --------------------------------------------------------------------------------------------- data types
@@ -279,7 +280,8 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
     if stop is not None:
         xmax[np.asarray(stop, dtype=bool)] = 0.0
 
-    # Constraint rows: e u + f x in [-A, A], (n-1, C) with C = 2D.
+    # Constraint rows: e u + f x in [-A, A], (n-1, C): joint accelerations at both interval ends.
+    D = q.shape[1]
     e = np.concatenate([m0, m1 + two_h[:, None] * d2_1], axis=1)
     f = np.concatenate([d2_0, d2_1], axis=1)
     Ar = np.concatenate([A, A])[None, :].repeat(n - 1, axis=0)
@@ -287,10 +289,10 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
     moving = np.abs(e) > tiny
     e_safe = np.where(moving, e, 1.0)
     beta = np.where(moving, -f / e_safe, 0.0)                 # lo = alpha + beta x, hi = gamma + beta x
-    gamma = np.where(moving, Ar / np.abs(e_safe), np.inf)
+    gamma = np.where(moving, Ar / np.abs(e_safe), _BIG)
     alpha = -gamma
-    # Pure x bounds from rows with e ~ 0: |f| x <= A.
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # pure x bounds from rows with e ~ 0: |f| x <= A
         xb = np.where(~moving & (np.abs(f) > 0), Ar / np.abs(f), np.inf).min(axis=1)
         # lo_c(x) <= hi_d(x) for all row pairs: (beta_c - beta_d) x <= gamma_d - alpha_c
         coef = beta[:, :, None] - beta[:, None, :]
@@ -301,49 +303,15 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
         nonneg = np.where(c2 < 0, gamma / np.where(c2 < 0, -c2, 1.0), np.inf).min(axis=1)
         # lo_c(x) <= (K - x)/(2h):  (beta_c + 1/(2h)) x <= K/(2h) - alpha_c  ->  x <= p K + r
         p = np.where(c2 > 0, 1.0 / (two_h[:, None] * np.where(c2 > 0, c2, 1.0)), 0.0)
-        r = np.where(c2 > 0, -alpha / np.where(c2 > 0, c2, 1.0), np.inf)
+        r = np.where(c2 > 0, -alpha / np.where(c2 > 0, c2, 1.0), _BIG)
     static = np.minimum(np.minimum(xmax[:-1], xb), np.minimum(pair, nonneg))
-
-    # Backward pass (pure Python floats: ~1 us per node).
-    K = [0.0] * n
-    K[-1] = float(xmax[-1])
-    st = static.tolist()
-    pl = p.tolist()
-    rl = r.tolist()
-    k = K[-1]
-    for i in range(n - 2, -1, -1):
-        b = st[i]
-        for pc, rc in zip(pl[i], rl[i]):
-            v = pc * k + rc
-            if v < b:
-                b = v
-        if b < 0.0:
-            b = 0.0
-        k = b
-        K[i] = k
-
-    # Forward pass: the largest admissible u that stays controllable.
-    gl = gamma.tolist()
-    bl = beta.tolist()
-    hl = two_h.tolist()
-    x = [0.0] * n
-    u = [0.0] * (n - 1)
-    xi = 0.0 if K[0] > 0 else K[0]
-    x[0] = xi
-    for i in range(n - 1):
-        th = hl[i]
-        best = (K[i + 1] - xi) / th
-        for gc, bc in zip(gl[i], bl[i]):
-            v = gc + bc * xi
-            if v < best:
-                best = v
-        xn = xi + th * best
-        if xn < 0.0:
-            xn = 0.0
-            best = -xi / th
-        u[i] = best
-        x[i + 1] = xn
-        xi = xn
+    static = np.minimum(static, _BIG)
+    # Backward pass on D merged rows: min(p_a K + r_a, p_b K + r_b) >= min(p) K + min(r) (K >= 0), a
+    # slightly conservative (never infeasible) controllable set that halves the loop work.
+    pm = np.minimum(p[:, :D], p[:, D:])
+    rm = np.minimum(r[:, :D], r[:, D:])
+    K = _backward(static.tolist(), [c.tolist() for c in pm.T], [c.tolist() for c in rm.T], float(xmax[-1]))
+    x, u = _forward(K, [c.tolist() for c in gamma.T], [c.tolist() for c in beta.T], two_h.tolist())
     xa = np.array(x)
     ua = np.array(u)
     sq = np.sqrt(xa)
@@ -355,6 +323,98 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
                          "a corner without a stop, or a degenerate path")
     node_times = np.concatenate([[0.0], np.cumsum(dt)])
     return TimeParameterisation(xa, ua, dt, node_times)
+
+
+def _backward(st, P, R, k_end):
+    """K_i = max(0, min(st_i, min_c P[c][i] K_{i+1} + R[c][i])), K_{n-1} = k_end (pure-Python floats)."""
+    n = len(st) + 1
+    K = [0.0] * n
+    K[-1] = k = k_end
+    if len(P) == 3:
+        p0, p1, p2 = P
+        r0, r1, r2 = R
+        for i in range(n - 2, -1, -1):
+            b = st[i]
+            v = p0[i] * k + r0[i]
+            if v < b:
+                b = v
+            v = p1[i] * k + r1[i]
+            if v < b:
+                b = v
+            v = p2[i] * k + r2[i]
+            if v < b:
+                b = v
+            k = b if b > 0.0 else 0.0
+            K[i] = k
+        return K
+    rows = list(zip(*P))
+    rrows = list(zip(*R))
+    for i in range(n - 2, -1, -1):
+        b = st[i]
+        for pc, rc in zip(rows[i], rrows[i]):
+            v = pc * k + rc
+            if v < b:
+                b = v
+        k = b if b > 0.0 else 0.0
+        K[i] = k
+    return K
+
+
+def _forward(K, G, B, two_h):
+    """Greedy forward pass: u_i = min(min_c G[c][i] + B[c][i] x_i, (K_{i+1} - x_i) / (2h_i))."""
+    n = len(K)
+    x = [0.0] * n
+    u = [0.0] * (n - 1)
+    xi = 0.0
+    rows = list(zip(*G, *B))
+    C = len(G)
+    if C == 6:
+        for i in range(n - 1):
+            th = two_h[i]
+            g0, g1, g2, g3, g4, g5, b0, b1, b2, b3, b4, b5 = rows[i]
+            best = (K[i + 1] - xi) / th
+            v = g0 + b0 * xi
+            if v < best:
+                best = v
+            v = g1 + b1 * xi
+            if v < best:
+                best = v
+            v = g2 + b2 * xi
+            if v < best:
+                best = v
+            v = g3 + b3 * xi
+            if v < best:
+                best = v
+            v = g4 + b4 * xi
+            if v < best:
+                best = v
+            v = g5 + b5 * xi
+            if v < best:
+                best = v
+            xn = xi + th * best
+            if xn < 0.0:
+                xn = 0.0
+                best = -xi / th
+            u[i] = best
+            x[i + 1] = xn
+            xi = xn
+        return x, u
+    for i in range(n - 1):
+        th = two_h[i]
+        row = rows[i]
+        best = (K[i + 1] - xi) / th
+        for c in range(C):
+            v = row[c] + row[C + c] * xi
+            if v < best:
+                best = v
+        xn = xi + th * best
+        if xn < 0.0:
+            xn = 0.0
+            best = -xi / th
+        u[i] = best
+        x[i + 1] = xn
+        xi = xn
+    return x, u
 
 
 # ------------------------------------------------------------------------------------- path building
@@ -381,6 +441,66 @@ def _finite_difference_tangents(s, q, stop):
         m0[a:b] = d[:-1]
         m1[a:b] = d[1:]
     return m0, m1
+
+
+def _joint_rates_from_omega(joints, omega):
+    """Solve omega = J(q) qdot for qdot (N,3); J columns: pan axis e_z, tilt axis Rz(pan) e_y, roll axis
+    Rz(pan) Ry(tilt) e_x (gimbal-math.md section 5). Rows with |cos tilt| < 1e-9 return NaN."""
+    p, t = joints[:, 0], joints[:, 1]
+    cp, sp, ct, st = np.cos(p), np.sin(p), np.cos(t), np.sin(t)
+    wx, wy, wz = omega[:, 0], omega[:, 1], omega[:, 2]
+    # closed-form inverse: roll rate r from the component along the tilt-perpendicular horizontal axis
+    ok = np.abs(ct) > 1e-9
+    ct_s = np.where(ok, ct, 1.0)
+    r = (cp * wx + sp * wy) / ct_s          # (cos p, sin p, 0) . omega = r cos t
+    q_t = -sp * wx + cp * wy                # tilt rate: (-sin p, cos p, 0) . omega
+    pz = wz + r * st                        # pan rate: omega_z = pdot - r sin t
+    out = np.stack([pz, q_t, r], axis=1)
+    out[~ok] = np.nan
+    return out
+
+
+def _parameter_and_tangents(path, kk, hh, quats, joints):
+    """Path parameter s (n,) and per-interval Hermite tangents m0, m1 (n-1, 3) = dq/ds at both ends.
+
+    Orientation-path intervals (both nodes with kk >= 0): s advances by the change of k + h and the
+    tangent is J^-1 omega with omega = 2 vec(dq/dh q*) from a central difference in h on the exact path
+    (evaluated on the interval's own segment, so corners at waypoints are respected). Bridge intervals
+    (a node with kk = -1): straight joint lines, s advances by the joint distance, exact tangent.
+    """
+    n = len(kk)
+    on_path = kk >= 0
+    path_iv = on_path[:-1] & on_path[1:]
+    seg = kk[1:].copy()                               # an interval belongs to its right node's segment
+    h_left = np.where(kk[:-1] == kk[1:], hh[:-1], 0.0)
+    h_right = hh[1:]
+    dq = np.diff(joints, axis=0)
+    ds = np.where(path_iv, h_right - h_left, np.linalg.norm(dq, axis=1))
+    ds = np.maximum(ds, 1e-15)
+    s = np.concatenate([[0.0], np.cumsum(ds)])
+    line = dq / ds[:, None]
+    m0 = line.copy()
+    m1 = line.copy()
+    idx = np.flatnonzero(path_iv)
+    if len(idx):
+        eps = 1e-6
+        k2 = np.concatenate([seg[idx], seg[idx]])
+        h2 = np.concatenate([h_left[idx], h_right[idx]])
+        j2 = np.concatenate([joints[idx], joints[idx + 1]])
+        qc = path.evaluate(k2, h2)
+        qp = path.evaluate(k2, h2 + eps)
+        qm = path.evaluate(k2, h2 - eps)
+        qp = np.where(np.sum(qp * qc, axis=1, keepdims=True) < 0, -qp, qp)
+        qm = np.where(np.sum(qm * qc, axis=1, keepdims=True) < 0, -qm, qm)
+        qdot = (qp - qm) / (2 * eps)
+        omega = 2.0 * _qmul(qdot, _qconj(qc))[:, 1:]
+        rates = _joint_rates_from_omega(j2, omega)
+        m = len(idx)
+        t0, t1 = rates[:m], rates[m:]
+        bad0, bad1 = np.isnan(t0).any(axis=1), np.isnan(t1).any(axis=1)
+        m0[idx] = np.where(bad0[:, None], line[idx], t0)
+        m1[idx] = np.where(bad1[:, None], line[idx], t1)
+    return s, m0, m1
 
 
 class _Path:
@@ -465,22 +585,22 @@ def _build_joint_path(path, kk, hh, kinematics, near):
         bad = step > _MAX_JOINT_STEP * 1.0001
         if not bad.any():
             return quats, joints, kk, hh
+        # interval (i-1, i) gets reps[i] - 1 new nodes; a jump that survives a 1e-7 gap is left alone
+        # (the IK had to switch branch there: bridged later by a joint-space line)
+        h_prev = np.where(kk[:-1] == kk[1:], hh[:-1], 0.0)
+        gap = hh[1:] - h_prev
+        bad &= gap > 1e-7
+        if not bad.any():
+            return quats, joints, kk, hh
         reps = np.ones(len(kk), dtype=int)
         reps[1:][bad] = np.minimum(np.ceil(step[bad] / _MAX_JOINT_STEP).astype(int), 400)
-        # insert reps-1 nodes before each node i (between i-1 and i)
-        new_k, new_h = [], []
-        for i in range(len(kk)):
-            r_ = reps[i]
-            if r_ > 1:
-                k_end = kk[i]
-                h0 = hh[i - 1] if kk[i - 1] == k_end else 0.0
-                extra = np.linspace(h0, hh[i], r_ + 1)[1:-1]
-                new_k.append(np.full(len(extra), k_end))
-                new_h.append(extra)
-            new_k.append(kk[i:i + 1])
-            new_h.append(hh[i:i + 1])
-        kk = np.concatenate(new_k)
-        hh = np.concatenate(new_h)
+        start = np.concatenate([[hh[0]], h_prev])          # the h each group starts from (exclusive)
+        grp = np.repeat(np.arange(len(kk)), reps)
+        first = np.cumsum(reps) - reps
+        j = np.arange(len(grp)) - first[grp] + 1            # 1..reps within each group
+        frac = j / reps[grp]
+        hh = np.where(reps[grp] > 1, start[grp] + (hh[grp] - start[grp]) * frac, hh[grp])
+        kk = kk[grp]
     quats = path.evaluate(kk, hh)
     joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
     log.debug("joint path refinement stopped after 4 rounds (largest step %.3f deg)",
@@ -755,12 +875,13 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
     end_nodes = {int(k): int(i) for i, (k, h) in enumerate(zip(kk, hh)) if h == 1.0 and k >= 0}
     for k in range(M - 1):
         wp_idx.append(end_nodes.get(k, wp_idx[-1]))
-    # path parameter: cumulative hypot(rotation angle, joint step) (rad), strictly increasing
+    # path parameter s: k + h on the orientation path (one unit per segment: squad is C1 in h), the joint
+    # distance (rad) on joint-space bridges; exact Hermite tangents dq/ds from the Jacobian
     if n > 1:
-        ds = np.hypot(_quat_angle(quats[:-1], quats[1:]), np.linalg.norm(np.diff(joints, axis=0), axis=1))
-        s = np.concatenate([[0.0], np.cumsum(np.maximum(ds, 1e-12))])
+        s, m0, m1 = _parameter_and_tangents(path, kk, hh, quats, joints)
     else:
         s = np.zeros(1)
+        m0 = m1 = np.zeros((0, 3))
     stop[0] = stop[-1] = True
     for k in range(M - 1):
         if not moving[k]:
@@ -774,10 +895,6 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
     requested = [None] * (M - 1)
     # interval index ranges of the segments
     seg_nodes = [(wp_idx[k], wp_idx[k + 1]) for k in range(M - 1)]
-    if n > 1:
-        m0, m1 = _finite_difference_tangents(s, joints, stop)
-    else:
-        m0 = m1 = np.zeros((0, 3))
     Vp, Ap = V.copy(), A.copy()
     for attempt in range(6):
         tp = topp(s, joints, m0, m1, Vp, Ap, stop=stop) if n > 1 else \
