@@ -175,6 +175,7 @@ class ServoBus:
         self.packet_timeout_ms = packet_timeout_ms
         self.retries = config.comm_retries if retries is None else int(retries)
         self._configure = configure
+        self.configured = False          # True once configure() has run on this connection
         self._fast_pref = fast_read
         self.streaming_profile = streaming_profile
         self.opened: OpenedPort | None = None
@@ -191,6 +192,9 @@ class ServoBus:
         lim = [a.servo_limits_ticks() for a in self.axes]
         self.servo_lower_ticks = np.array([lo for lo, _ in lim], dtype=np.int64)
         self.servo_upper_ticks = np.array([hi for _, hi in lim], dtype=np.int64)
+        exact = [a.servo_limits_deg() for a in self.axes]
+        self._lower_exact = np.array([2048 + lo * 4096 / 360 for lo, _ in exact]) - 1e-6
+        self._upper_exact = np.array([2048 + hi * 4096 / 360 for _, hi in exact]) + 1e-6
         self.stats = {"retries": 0, "transactions": 0}
 
     # -- lifecycle ---------------------------------------------------------------------------------
@@ -421,6 +425,7 @@ class ServoBus:
         for ax in self.axes:
             self._torque_on_at_present(ax)
         self._setup_groups(indirect=indirect)
+        self.configured = True
 
     def _axis(self, name_or_id) -> Any:
         for ax in self.axes:
@@ -564,15 +569,25 @@ class ServoBus:
             sw.addParam(dxl_id, _le_bytes(int(t), 4))
         self._call("sync write Goal Position", sw.txPacket)
 
+    def servo_rad_to_goal_ticks(self, servo_rad) -> np.ndarray:
+        """Servo shaft radians (..., 3) -> goal ticks. A value within the exact configured range that
+        rounds one tick outside the (inward-rounded) tick limits is put on the limit; anything really
+        outside stays outside (and is refused by the guard)."""
+        f = np.asarray(servo_rad, dtype=float) / RAD_PER_TICK + CENTER_TICKS
+        t = np.rint(f).astype(np.int64)
+        inside = (f >= self._lower_exact) & (f <= self._upper_exact)
+        clipped = np.clip(t, self.servo_lower_ticks, self.servo_upper_ticks)
+        return np.where(inside, clipped, t)
+
     def write_goals(self, servo_rad: Sequence[float]) -> np.ndarray:
         """Goal positions as servo shaft radians (3,) (see kinematics.to_servo); returns the ticks sent."""
-        ticks = rad_to_ticks(np.asarray(servo_rad, dtype=float).reshape(-1))
+        ticks = self.servo_rad_to_goal_ticks(np.asarray(servo_rad, dtype=float).reshape(-1))
         self.write_goals_ticks(ticks)
         return ticks
 
     def servo_rad_within_limits(self, servo_rad) -> np.ndarray:
-        """Bool (..., 3): whether servo shaft radians round to ticks within the configured limits."""
-        t = rad_to_ticks(servo_rad)
+        """Bool (..., 3): whether servo shaft radians give goal ticks within the configured limits."""
+        t = self.servo_rad_to_goal_ticks(servo_rad)
         return (t >= self.servo_lower_ticks) & (t <= self.servo_upper_ticks)
 
     def read_state(self) -> BusState:

@@ -215,7 +215,8 @@ class Gimbal:
             return
         self._closed = True
         try:
-            if self.bus.handler is not None:
+            # A read-only connection (configure=False, e.g. `gimbalctl status`) leaves torque alone.
+            if self.bus.handler is not None and self.bus.configured:
                 if self.config.on_exit == "release":
                     self.bus.torque(False)
                 else:

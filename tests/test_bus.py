@@ -251,3 +251,20 @@ def test_close_twice_and_context_manager(gimbal_config):
 def test_scan_finds_the_servos(gimbal_config):
     with ServoBus(gimbal_config, port="sim://?clock=virtual") as b:
         assert b.scan(range(0, 6)) == {1: 1020, 2: 1020, 3: 1020}
+
+
+def test_goal_rounding_at_a_half_tick_limit(tmp_path):
+    """A joint exactly on its limit maps onto the limit tick even when the limit is a half tick."""
+    f = tmp_path / "g.toml"
+    half_tick_deg = 0.5 * 360 / 4096
+    f.write_text(f"[axes.tilt]\nzero_deg = {half_tick_deg!r}\n")
+    cfg = load_config(f, env={"X": "1"})
+    with ServoBus(cfg, port="sim://?clock=virtual") as b:
+        k = 1
+        lo_deg, hi_deg = cfg.axes["tilt"].servo_limits_deg()
+        servo = np.radians([0.0, lo_deg, 0.0])
+        t = b.servo_rad_to_goal_ticks(servo)
+        assert t[k] == b.servo_lower_ticks[k]
+        assert b.servo_rad_within_limits(servo).all()
+        beyond = np.radians([0.0, lo_deg - 0.2, 0.0])
+        assert not b.servo_rad_within_limits(beyond)[k]

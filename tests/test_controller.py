@@ -202,3 +202,15 @@ def test_premove_from_elsewhere(sim_gimbal):
     res = g.execute(traj)
     assert res.premove_s > 0
     assert max(res.waypoint_errors_deg) < 0.2
+
+
+def test_read_only_connection_leaves_torque_alone(virtual_config):
+    cfg = virtual_config.replace(on_exit="release")
+    g = Gimbal.connect(cfg, configure=False)
+    simbus = g.sim_bus
+    assert g.bus.configured is False
+    g.joints()
+    g.close()
+    # never configured: torque was not switched on, and close() did not touch it either
+    assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [0, 0, 0]
+    assert all(not simbus.servo(i).goal_history for i in (1, 2, 3))
