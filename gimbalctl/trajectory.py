@@ -981,48 +981,51 @@ def _apply_requested_times(wps, tt0, seg_nodes, min_t, tp, s, joints, m0, m1, V,
 
 
 def _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors):
-    """Smooth mode: cap sdot^2 inside each slowed segment, bisecting the cap to meet its requested time."""
-    n = len(s)
-    caps = np.full(n, np.inf)
+    """Smooth mode: cap sdot inside each segment that must be slower, so it takes its requested time.
+
+    The caps start from a cheap model (the time-optimal profile clipped at the cap), then all segments
+    are corrected together from full TOPP runs with a multiplicative update (segment time ~ 1/cap),
+    a handful of runs in all. Neighbouring segments keep their own speeds; their times may grow a
+    little where the ramps into a cap reach them (reported, since planned_s is measured).
+    """
     targets = [(k, r.requested_s) for k, r in enumerate(reports)
-               if factors[k] != 1.0 and r.requested_s is not None]
-    for _sweep in range(2):
+               if factors[k] != 1.0 and r.requested_s is not None and seg_nodes[k][1] - seg_nodes[k][0] >= 2]
+    if not targets:
+        return tp
+    n = len(s)
+    h = np.diff(s)
+    caps = {}
+    for k, req in targets:
+        a, b = seg_nodes[k]
+        sq = np.sqrt(tp.x[a:b + 1])
+        hs = h[a:b]
+        lo, hi = 1e-9, float(sq.max())
+        for _ in range(60):                       # cheap model: sdot = min(optimal, c)
+            c = math.sqrt(lo * hi)
+            v = np.minimum(sq, c)
+            t = float(np.sum(2 * hs / np.maximum(v[:-1] + v[1:], 1e-300)))
+            if t > req:
+                lo = c
+            else:
+                hi = c
+        caps[k] = hi
+    best = tp
+    for _ in range(12):
+        x_cap = np.full(n, np.inf)
+        for k, _req in targets:
+            a, b = seg_nodes[k]
+            x_cap[a + 1:b] = caps[k] ** 2
+        best = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_cap)
+        done = True
         for k, req in targets:
             a, b = seg_nodes[k]
-            inner = slice(a + 1, b)
-            if b - a < 2:
-                continue
-            xs = tp.x[a + 1:b]
-            hi = float(np.sqrt(max(xs.max(), 1e-30)))   # cap on sdot
-            lo = hi * 1e-4
-
-            def seg_time(c):
-                caps_try = caps.copy()
-                caps_try[inner] = c * c
-                t = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=caps_try)
-                return t, float(t.node_times[b] - t.node_times[a])
-
-            t_hi, d_hi = seg_time(hi)
-            if d_hi >= req:
-                caps[inner] = hi * hi
-                tp = t_hi
-                continue
-            best = t_hi
-            for _ in range(40):
-                mid = math.sqrt(lo * hi)
-                t_mid, d_mid = seg_time(mid)
-                if d_mid > req:
-                    lo = mid
-                else:
-                    hi = mid
-                    best = t_mid
-                if abs(d_mid - req) <= 1e-6 * req:
-                    best = t_mid
-                    hi = mid
-                    break
-            caps[inner] = hi * hi
-            tp = best
-    return tp
+            t = float(best.node_times[b] - best.node_times[a])
+            if abs(t - req) > 1e-6 * req + 1e-6:
+                done = False
+                caps[k] *= t / req
+        if done:
+            break
+    return best
 
 
 def _finish_lock(traj, kinematics, threshold, on_lock, extra, dense):

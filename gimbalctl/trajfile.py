@@ -17,7 +17,7 @@ TOML (``.toml``)::
 
 CSV (``.csv``): a header ``t,w,x,y,z`` (quaternion, scalar-first) or ``t,pan_deg,tilt_deg,roll_deg``, then one
 waypoint per line with absolute, strictly increasing times. Blank lines and lines starting with ``#`` are
-skipped. CSV trajectories use slerp interpolation.
+skipped. CSV trajectories are dense streams: they use "smooth" interpolation (no stop at every sample).
 
 Every waypoint gets exactly one orientation. A quaternion whose norm is within 1e-3 of 1 is normalised
 silently; one further off is normalised with a ``UserWarning`` naming the waypoint. Anything else wrong is a
@@ -266,4 +266,4 @@ def _load_csv(path: Path, text: str) -> TrajectorySpec:
         else:
             q = chain_quat_from_euler_rad(*np.radians(vals[1:]))
         waypoints.append(Waypoint(quat=q, t=t, label=f"line {lineno}"))
-    return TrajectorySpec(name=path.stem, interpolation="slerp", waypoints=waypoints, source=path)
+    return TrajectorySpec(name=path.stem, interpolation="smooth", waypoints=waypoints, source=path)
