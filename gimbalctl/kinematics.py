@@ -1,0 +1,618 @@
+"""Kinematics of the pan-tilt-roll gimbal: R = Rz(pan) @ Ry(tilt) @ Rx(roll).
+
+Joint arrays are ``(..., 3)`` = ``[pan, tilt, roll]`` in radians (joint space: after axis signs and zero
+offsets have been removed; :meth:`GimbalKinematics.to_servo` / :meth:`~GimbalKinematics.from_servo`
+are the only place those are applied). Quaternions are scalar-first ``(w, x, y, z)``, Hamilton,
+active rotations (see :mod:`gimbalctl.rotation`).
+
+Inverse kinematics (:meth:`GimbalKinematics.inverse`):
+
+* Branch A is the closed-form ZYX decomposition with tilt in [-pi/2, pi/2], computed with the direct
+  Bernardes-Viollet formulas (tilt = 2 atan2(hypot, hypot) - pi/2: no asin, full precision up to the
+  pole). Branch B is ``(pan + pi, pi - tilt, roll + pi)``, the same rotation with the tilt past 90 deg.
+* Each joint of each branch is moved by whole turns to the copy nearest the reference joints that lies
+  within that joint's limits; candidates with any joint outside its limits are dropped; the candidate
+  with the least weighted squared joint motion wins (branch A on a tie).
+* Exactly at the pole (|cos tilt| < ``pole_tol``, default 1e-12) only s = pan - roll (tilt = +90 deg)
+  or s = pan + roll (tilt = -90 deg) is defined: pan is kept at the reference pan and roll takes the
+  rest (if roll's limits forbid that, roll is kept and pan takes the rest). Outside that tiny band the
+  exact solution is returned (its pan and roll are ill-conditioned near the pole: a physical property
+  of the chain, see ``lock_margin`` and ``keyhole_half_angle_rad``).
+* An ``(N, 4)`` batch is a PATH: sample 0 is solved near ``near`` and every later sample near the
+  solution of the one before, so the joint path is continuous (no 360-degree wraps, branch kept
+  unless the other one is nearer). The work is vectorised: a whole stretch of samples is solved under
+  the hypothesis "same branch, turn-unwrapped", checked in one pass, and only samples where the
+  hypothesis fails (branch switch, limit, pole) are solved one by one.
+* When no candidate fits the limits, :class:`~gimbalctl.errors.UnreachableError` is raised; its
+  ``distance_rad`` is the geodesic angle from the target to the nearest reachable orientation found
+  (a local search from the joint-clamped candidates: an upper bound, exact in the usual cases), its
+  ``index`` the path sample (``None`` for a single target), and its message gives degrees.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from gimbalctl.errors import ConfigError, UnreachableError
+from gimbalctl.rotation import quat_angle, validate_quat
+
+__all__ = ["GimbalKinematics", "keyhole_half_angle_rad", "JOINT_NAMES"]
+
+log = logging.getLogger(__name__)
+
+JOINT_NAMES = ("pan", "tilt", "roll")
+_TWO_PI = 2.0 * math.pi
+_PI = math.pi
+_LIMIT_TOL = 1e-12  # rad: a value this close outside a limit is clipped onto it
+_BLOCK = 8192  # samples per vectorised block (keeps temporaries in cache)
+
+
+def _fmt_joints_deg(j) -> str:
+    return "(" + ", ".join(f"{n}={math.degrees(float(v)):.4g}" for n, v in zip(JOINT_NAMES, j)) + ") deg"
+
+
+class GimbalKinematics:
+    """Forward and inverse kinematics of the pan-tilt-roll chain, with limits, signs and offsets.
+
+    Parameters (all ``(3,)`` for ``[pan, tilt, roll]``):
+
+    signs: +1 or -1 per axis; servo angle = sign * joint + zero_offset.
+    zero_offsets_rad: servo shaft angle (rad) at joint angle 0.
+    lower_rad, upper_rad: joint-space limits (rad); default pan unlimited (multi-turn,
+        ``(-inf, inf)``), tilt and roll in [-pi, pi].
+    weights: weights of the squared joint motion used to choose between IK candidates (default 1).
+    pole_tol: |cos tilt| below which a rotation is treated as exactly singular (default 1e-12).
+    """
+
+    def __init__(
+        self,
+        signs=(1, 1, 1),
+        zero_offsets_rad=(0.0, 0.0, 0.0),
+        lower_rad=(-math.inf, -math.pi, -math.pi),
+        upper_rad=(math.inf, math.pi, math.pi),
+        *,
+        weights=(1.0, 1.0, 1.0),
+        pole_tol: float = 1e-12,
+    ):
+        self.signs = self._vec3(signs, "signs")
+        if not np.all(np.isin(self.signs, (-1.0, 1.0))):
+            raise ConfigError(f"signs must each be +1 or -1; got {self.signs.tolist()}")
+        self.zero_offsets_rad = self._vec3(zero_offsets_rad, "zero_offsets_rad")
+        if not np.all(np.isfinite(self.zero_offsets_rad)):
+            raise ConfigError(f"zero_offsets_rad must be finite; got {self.zero_offsets_rad.tolist()}")
+        self.lower_rad = self._vec3(lower_rad, "lower_rad")
+        self.upper_rad = self._vec3(upper_rad, "upper_rad")
+        for i, name in enumerate(JOINT_NAMES):
+            lo, hi = self.lower_rad[i], self.upper_rad[i]
+            if math.isnan(lo) or math.isnan(hi) or not lo <= hi or lo == math.inf or hi == -math.inf:
+                raise ConfigError(
+                    f"{name} limits must satisfy lower_rad <= upper_rad (finite or -inf/+inf); "
+                    f"got lower_rad[{i}] = {lo}, upper_rad[{i}] = {hi}"
+                )
+        self.weights = self._vec3(weights, "weights")
+        if not np.all(np.isfinite(self.weights)) or np.any(self.weights <= 0):
+            raise ConfigError(f"weights must be finite and > 0; got {self.weights.tolist()}")
+        if not (pole_tol >= 0 and math.isfinite(pole_tol)):
+            raise ConfigError(f"pole_tol must be a finite number >= 0; got {pole_tol!r}")
+        self.pole_tol = float(pole_tol)
+        # plain-float copies for the scalar solver
+        self._lo = [float(v) for v in self.lower_rad]
+        self._hi = [float(v) for v in self.upper_rad]
+        self._w = [float(v) for v in self.weights]
+        self._unlimited = [
+            math.isinf(lo) and math.isinf(hi) for lo, hi in zip(self._lo, self._hi)
+        ]
+
+    @staticmethod
+    def _vec3(v, name: str) -> np.ndarray:
+        try:
+            arr = np.asarray(v, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{name} must be 3 numbers [pan, tilt, roll]; got {v!r}") from exc
+        if arr.shape != (3,):
+            raise ConfigError(f"{name} must be 3 numbers [pan, tilt, roll]; got {v!r}")
+        return arr
+
+    def __repr__(self) -> str:
+        return (
+            f"GimbalKinematics(signs={self.signs.tolist()}, zero_offsets_rad="
+            f"{self.zero_offsets_rad.tolist()}, lower_rad={self.lower_rad.tolist()}, "
+            f"upper_rad={self.upper_rad.tolist()})"
+        )
+
+    # ----------------------------------------------------------------------------------------
+    # joints <-> servos, limits, singularity measure
+    # ----------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _joints(joints, name: str = "joints") -> np.ndarray:
+        try:
+            j = np.asarray(joints, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{name} must be an array (..., 3) of [pan, tilt, roll] rad; got {joints!r}") from exc
+        if j.ndim == 0 or j.shape[-1] != 3:
+            raise ValueError(f"{name} must have shape (..., 3) [pan, tilt, roll] rad; got shape {j.shape}")
+        if not np.all(np.isfinite(j)):
+            bad = ~np.isfinite(j).all(axis=-1)
+            i = int(np.flatnonzero(bad.reshape(-1))[0])
+            raise ValueError(f"{name} must be finite; got {name} row {i} = {j.reshape(-1, 3)[i].tolist()}")
+        return j
+
+    def to_servo(self, joints) -> np.ndarray:
+        """Servo shaft angles (rad, ``(..., 3)``) = sign * joint + zero_offset."""
+        j = self._joints(joints)
+        return self.signs * j + self.zero_offsets_rad
+
+    def from_servo(self, servo_rad) -> np.ndarray:
+        """Joint angles (rad, ``(..., 3)``) from servo shaft angles: (servo - zero_offset) * sign."""
+        s = self._joints(servo_rad, "servo_rad")
+        return (s - self.zero_offsets_rad) * self.signs
+
+    def within_limits(self, joints) -> np.ndarray:
+        """Boolean array ``(...)``: every joint of ``joints`` (``(..., 3)`` rad) within [lower, upper]."""
+        j = self._joints(joints)
+        return np.all((j >= self.lower_rad) & (j <= self.upper_rad), axis=-1)
+
+    @staticmethod
+    def lock_margin(joints) -> np.ndarray:
+        """Angular distance (rad) of the tilt joint from the singular tilts +-90 deg (mod 360 deg).
+
+        0 at gimbal lock (pan and roll axes aligned), pi/2 when level (tilt 0 or 180 deg). ``joints`` is
+        ``(..., 3)`` [pan, tilt, roll] rad; returns ``(...)``. Equals asin(|cos tilt|), computed
+        without asin (exact near the pole).
+        """
+        j = GimbalKinematics._joints(joints)
+        tilt = j[..., 1]
+        return np.abs(np.mod(tilt, np.pi) - 0.5 * np.pi)
+
+    # ----------------------------------------------------------------------------------------
+    # forward
+    # ----------------------------------------------------------------------------------------
+
+    def forward(self, joints) -> np.ndarray:
+        """Unit quaternions ``(..., 4)`` scalar-first ``(w, x, y, z)`` of Rz(pan) Ry(tilt) Rx(roll).
+
+        ``joints`` is ``(..., 3)`` [pan, tilt, roll] rad. The sign is that of the product of the joint
+        half-angle quaternions (not canonicalised), so a continuous joint path gives a continuous
+        quaternion path.
+        """
+        j = self._joints(joints)
+        h = 0.5 * j
+        c = np.cos(h)
+        s = np.sin(h)
+        cp, ct, cr = c[..., 0], c[..., 1], c[..., 2]
+        sp, st, sr = s[..., 0], s[..., 1], s[..., 2]
+        return np.stack(
+            (
+                cp * ct * cr + sp * st * sr,
+                cp * ct * sr - sp * st * cr,
+                cp * st * cr + sp * ct * sr,
+                sp * ct * cr - cp * st * sr,
+            ),
+            axis=-1,
+        )
+
+    # ----------------------------------------------------------------------------------------
+    # inverse
+    # ----------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _branch_a(q: np.ndarray):
+        """Branch A (tilt in [-pi/2, pi/2]) of quaternions q (N, 4), not necessarily unit (the
+        formulas are homogeneous). Returns pan, roll in (-2 pi, 2 pi) (not wrapped), tilt, |cos tilt|,
+        the half angles hs, hd used at the poles (up: s = pan - roll = 2 hd; down: s = pan + roll =
+        2 hs), and 2 |q|^2. Works in cache-sized blocks (about 2x faster than whole-array ops)."""
+        n = q.shape[0]
+        res = np.empty((7, n))
+        pan, tilt, roll, cos_tilt, hs, hd, tot = res
+        for s in range(0, n, _BLOCK):
+            e = min(n, s + _BLOCK)
+            qq = q[s:e]
+            w, x, y, z = qq[:, 0], qq[:, 1], qq[:, 2], qq[:, 3]
+            a = w - y
+            b = x + z
+            c = y + w
+            d = z - x
+            s1 = a * a
+            s1 += b * b
+            s2 = c * c
+            s2 += d * d
+            np.add(s1, s2, out=tot[s:e])
+            n1 = np.sqrt(s1)
+            n2 = np.sqrt(s2)
+            np.arctan2(n2, n1, out=tilt[s:e])
+            np.arctan2(b, a, out=hs[s:e])
+            np.arctan2(d, c, out=hd[s:e])
+            np.multiply(n1, n2, out=cos_tilt[s:e])
+        tilt *= 2.0
+        tilt -= 0.5 * np.pi
+        np.add(hs, hd, out=pan)
+        np.subtract(hs, hd, out=roll)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos_tilt *= 2.0
+            cos_tilt /= tot
+        return pan, tilt, roll, cos_tilt, hs, hd, tot
+
+    @staticmethod
+    def _branch_a_scalar(w: float, x: float, y: float, z: float):
+        """Scalar (math module) version of :meth:`_branch_a` for one quaternion."""
+        a = w - y
+        b = x + z
+        c = y + w
+        d = z - x
+        s1 = a * a + b * b
+        s2 = c * c + d * d
+        n1 = math.sqrt(s1)
+        n2 = math.sqrt(s2)
+        tilt = 2.0 * math.atan2(n2, n1) - 0.5 * _PI
+        hs = math.atan2(b, a)
+        hd = math.atan2(d, c)
+        tot = s1 + s2
+        cos_tilt = 2.0 * n1 * n2 / tot if tot > 0 else math.nan
+        return hs + hd, tilt, hs - hd, cos_tilt, hs, hd, tot
+
+    @staticmethod
+    def _wrap(a: float) -> float:
+        """Wrap to [-pi, pi) (scipy's range)."""
+        return (a + _PI) % _TWO_PI - _PI
+
+    def _copy_scalar(self, a: float, ref: float, i: int):
+        """The copy a + 2 pi k nearest ref within joint i's limits, or None."""
+        k = round((ref - a) / _TWO_PI)
+        if self._unlimited[i]:
+            return a + _TWO_PI * k
+        lo, hi = self._lo[i], self._hi[i]
+        if not math.isinf(lo):
+            k_lo = math.ceil((lo - _LIMIT_TOL - a) / _TWO_PI)
+            if k < k_lo:
+                k = k_lo
+        if not math.isinf(hi):
+            k_hi = math.floor((hi + _LIMIT_TOL - a) / _TWO_PI)
+            if k > k_hi:
+                k = k_hi
+            if not math.isinf(lo) and k_hi < k_lo:
+                return None
+        v = a + _TWO_PI * k
+        if v < lo:
+            if v < lo - _LIMIT_TOL:
+                return None
+            v = lo
+        elif v > hi:
+            if v > hi + _LIMIT_TOL:
+                return None
+            v = hi
+        return v
+
+    def _cost(self, c, ref) -> float:
+        w = self._w
+        return w[0] * (c[0] - ref[0]) ** 2 + w[1] * (c[1] - ref[1]) ** 2 + w[2] * (c[2] - ref[2]) ** 2
+
+    def _candidate(self, base, ref):
+        out = []
+        for i in range(3):
+            v = self._copy_scalar(base[i], ref[i], i)
+            if v is None:
+                return None
+            out.append(v)
+        return out
+
+    def _solve_scalar(self, pan, tilt, roll, cos_tilt, hs, hd, ref):
+        """One sample. ``ref`` is a list of 3 floats or None (no preference: principal branch A).
+        Returns (joints list, branch 0/1) or None when nothing fits the limits."""
+        if cos_tilt < self.pole_tol:
+            return self._solve_pole(tilt, hs, hd, ref)
+        base_a = (pan, tilt, roll)
+        base_b = (pan + _PI, _PI - tilt, roll + _PI)
+        if ref is None:
+            base_a = (self._wrap(pan), tilt, self._wrap(roll))
+            cand = self._candidate(base_a, base_a)
+            if cand is not None:
+                return cand, 0
+            ref = [0.0, 0.0, 0.0]
+        ca = self._candidate(base_a, ref)
+        cb = self._candidate(base_b, ref)
+        if ca is None and cb is None:
+            return None
+        if cb is None or (ca is not None and self._cost(ca, ref) <= self._cost(cb, ref)):
+            return ca, 0
+        return cb, 1
+
+    def _solve_pole(self, tilt, hs, hd, ref):
+        """Exactly singular sample: only s = pan -+ roll is defined; keep pan (else keep roll)."""
+        if ref is None:
+            ref = [0.0, 0.0, 0.0]
+        up = tilt > 0
+        s = 2.0 * hd if up else 2.0 * hs  # up: s = pan - roll; down: s = pan + roll
+        # tilt candidates: branch A value and branch B value (equal mod 2 pi up to 1e-12)
+        best_t = None
+        for t in (tilt, _PI - tilt):
+            v = self._copy_scalar(t, ref[1], 1)
+            if v is not None and (best_t is None or abs(v - ref[1]) < abs(best_t - ref[1])):
+                best_t = v
+        if best_t is None:
+            return None
+        cands = []
+        # keep pan
+        p = min(max(ref[0], self._lo[0]), self._hi[0])
+        r = self._copy_scalar((p - s) if up else (s - p), ref[2], 2)
+        if r is not None:
+            cands.append([p, best_t, r])
+        # keep roll
+        r = min(max(ref[2], self._lo[2]), self._hi[2])
+        p = self._copy_scalar((s + r) if up else (s - r), ref[0], 0)
+        if p is not None:
+            cands.append([p, best_t, r])
+        if not cands:
+            return None
+        best = min(cands, key=lambda c: self._cost(c, ref))  # min keeps the first on a tie
+        return best, (0 if math.cos(best_t) >= 0 else 1)
+
+    def _copy_vec(self, a: np.ndarray, ref, i: int):
+        """Vectorised nearest in-limit copies of a (M,) to ref (M,) or scalar; NaN where none fits."""
+        k = np.round((ref - a) / _TWO_PI)
+        v = a + _TWO_PI * k
+        if self._unlimited[i]:
+            return v
+        lo, hi = self._lo[i], self._hi[i]
+        k_lo = np.ceil((lo - _LIMIT_TOL - a) / _TWO_PI)
+        k_hi = np.floor((hi + _LIMIT_TOL - a) / _TWO_PI)
+        k = np.minimum(np.maximum(k, k_lo), k_hi)
+        v = np.clip(a + _TWO_PI * k, lo, hi)
+        return np.where(k_lo <= k_hi, v, np.nan)
+
+    def inverse(self, q, near=None) -> np.ndarray:
+        """Joint angles ``[pan, tilt, roll]`` (rad) for scalar-first quaternions ``(w, x, y, z)``.
+
+        ``q`` of shape ``(4,)`` gives ``(3,)``; ``(N, 4)`` is a PATH and gives ``(N, 3)`` (each sample
+        solved near the previous solution, the first near ``near``); higher-dimensional input is
+        treated as one path in C order and reshaped back. ``q`` need not be unit (the formulas are
+        homogeneous: it is in effect normalised); ``q`` and ``-q`` give the same joints. ``near``
+        (``(3,)`` rad, e.g. the current joints) selects branch and turns; ``None`` means no preference:
+        the principal branch A solution (scipy ``as_euler("ZYX")`` ranges) when it fits the limits,
+        otherwise the candidate nearest the zero pose, and pan = 0 at an exact pole. See the module
+        docstring for the rules. Raises ``UnreachableError`` when no candidate lies within the joint
+        limits, ``ValueError`` for a bad ``q`` or ``near``.
+        """
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            arr = validate_quat(q, "q")  # raises with the standard message
+        if arr.ndim == 0 or arr.shape[-1] != 4 or not np.isfinite(arr).all():
+            validate_quat(arr, "q")  # raises with the standard message
+        if near is not None:
+            near_arr = self._joints(near, "near")
+            if near_arr.shape != (3,):
+                raise ValueError(f"near must have shape (3,) [pan, tilt, roll] rad; got shape {near_arr.shape}")
+            ref0 = [float(v) for v in near_arr]
+        else:
+            ref0 = None
+        if arr.ndim == 1 or arr.size == 4:
+            w, x, y, z = (float(v) for v in arr.reshape(4))
+            pan, tilt, roll, cos_tilt, hs, hd, tot = self._branch_a_scalar(w, x, y, z)
+            if not tot > 0:
+                validate_quat(arr, "q")
+            res = self._solve_scalar(pan, tilt, roll, cos_tilt, hs, hd, ref0)
+            if res is None:
+                self._raise_unreachable(arr.reshape(4), None)
+            return np.array(res[0]).reshape(arr.shape[:-1] + (3,))
+        flat = arr.reshape(-1, 4)
+        pan, tilt, roll, cos_tilt, hs, hd, tot = self._branch_a(flat)
+        if not (tot > 0).all():
+            validate_quat(arr, "q")
+        out = self._solve_path(flat, pan, tilt, roll, cos_tilt, hs, hd, ref0)
+        return out.T.reshape(arr.shape[:-1] + (3,))
+
+    def _solve_path(self, q, pan, tilt, roll, cos_tilt, hs, hd, ref0):
+        """Greedy path solve (each sample nearest the previous solution), vectorised by stretches.
+        Returns (3, N)."""
+        n = pan.shape[0]
+        out = np.empty((3, n))
+        regular = cos_tilt >= self.pole_tol
+        w0, w1, w2 = self._w
+        limited = [j for j in range(3) if not self._unlimited[j]]
+
+        def scalar(i, ref):
+            res = self._solve_scalar(float(pan[i]), float(tilt[i]), float(roll[i]), float(cos_tilt[i]),
+                                     float(hs[i]), float(hd[i]), ref)
+            if res is None:
+                self._raise_unreachable(q[i], i)
+            out[:, i] = res[0]
+            return res
+
+        joints, branch = scalar(0, ref0)
+        i = 1
+        chunk = _BLOCK
+        while i < n:
+            end = min(n, i + chunk)
+            m = end - i
+            if branch == 0:
+                bb = (pan[i:end], tilt[i:end], roll[i:end])
+            else:
+                bb = (pan[i:end] + _PI, _PI - tilt[i:end], roll[i:end] + _PI)
+            # turn-unwrap the hypothesis branch along the stretch, starting near the previous joints
+            seq = []
+            dif = []
+            for j in range(3):
+                col = bb[j]
+                k0 = round((joints[j] - float(col[0])) / _TWO_PI)
+                if j == 1 or m == 1:
+                    # tilt of one branch spans at most pi: no wraps inside the stretch
+                    sj = col + _TWO_PI * k0 if k0 else col
+                else:
+                    dk = np.rint(np.diff(col) * (-1.0 / _TWO_PI))
+                    if dk.any():
+                        kk = np.empty(m)
+                        kk[0] = k0
+                        np.cumsum(dk, out=kk[1:])
+                        kk[1:] += k0
+                        sj = col + _TWO_PI * kk
+                    else:
+                        sj = col + _TWO_PI * k0 if k0 else col
+                seq.append(sj)
+                dif.append(np.diff(sj, prepend=joints[j]))
+            d0, d1, d2 = dif
+            cost_same = w0 * d0 * d0 + w1 * d1 * d1 + w2 * d2 * d2
+            ok = regular[i:end].copy()
+            for j in limited:
+                ok &= (seq[j] >= self._lo[j]) & (seq[j] <= self._hi[j])
+            # the other branch differs by pi in pan and roll: a cheap lower bound on its cost
+            e0 = np.maximum(_PI - np.abs(d0), 0.0)
+            e2 = np.maximum(_PI - np.abs(d2), 0.0)
+            bound = w0 * e0 * e0 + w2 * e2 * e2
+            unsure = ok & ((cost_same > bound) if branch == 0 else (cost_same >= bound))
+            if unsure.any():
+                idx = np.flatnonzero(unsure)
+                if branch == 0:
+                    ob = (pan[i:end][idx] + _PI, _PI - tilt[i:end][idx], roll[i:end][idx] + _PI)
+                else:
+                    ob = (pan[i:end][idx], tilt[i:end][idx], roll[i:end][idx])
+                cost_other = np.zeros(idx.shape[0])
+                for j in range(3):
+                    ref = seq[j][idx] - dif[j][idx]
+                    c = self._copy_vec(ob[j], ref, j)
+                    cost_other += self._w[j] * (c - ref) ** 2
+                cost_other = np.where(np.isnan(cost_other), np.inf, cost_other)
+                cs = cost_same[idx]
+                ok[idx] = (cs <= cost_other) if branch == 0 else (cs < cost_other)
+            if ok.all():
+                for j in range(3):
+                    out[j, i:end] = seq[j]
+                joints = [float(seq[0][-1]), float(seq[1][-1]), float(seq[2][-1])]
+                i = end
+                chunk = min(_BLOCK, chunk * 4)
+                continue
+            f = int(np.argmin(ok))  # first failing offset in the stretch
+            if f:
+                for j in range(3):
+                    out[j, i:i + f] = seq[j][:f]
+                joints = [float(seq[0][f - 1]), float(seq[1][f - 1]), float(seq[2][f - 1])]
+            joints, branch = scalar(i + f, joints)
+            i = i + f + 1
+            if f < 4:
+                # dense trouble: a few samples one by one before trying a vector stretch again
+                stop = min(n, i + 16)
+                while i < stop:
+                    joints, branch = scalar(i, joints)
+                    i += 1
+                chunk = 32
+            else:
+                chunk = min(_BLOCK, max(32, 2 * f))
+        return out
+
+    # ----------------------------------------------------------------------------------------
+    # unreachable targets
+    # ----------------------------------------------------------------------------------------
+
+    def nearest_reachable(self, q):
+        """(joints (3,), distance_rad) of the reachable orientation nearest the rotation ``q``.
+
+        ``q`` is one scalar-first ``(w, x, y, z)`` quaternion. Local search (projected Gauss-Newton on
+        the joint box) from both branches clamped into the limits; returns the best found (an upper
+        bound on the true distance, exact when the target is reachable).
+        """
+        u = validate_quat(q, "q").reshape(4)
+        u = u / np.linalg.norm(u)
+        pan, tilt, roll, *_ = self._branch_a(u[None, :])
+        bases = [np.array([pan[0], tilt[0], roll[0]]),
+                 np.array([pan[0] + np.pi, np.pi - tilt[0], roll[0] + np.pi])]
+        lo, hi = self.lower_rad, self.upper_rad
+        mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
+                       np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
+        best_j, best_d = None, math.inf
+        for b in bases:
+            start = np.array([
+                b[i] + _TWO_PI * np.round((mid[i] - b[i]) / _TWO_PI) for i in range(3)
+            ])
+            starts = [np.clip(start, lo, hi)]
+            # also the clamp of the neighbouring turn copies of each joint
+            for i in range(3):
+                for dk in (-1.0, 1.0):
+                    s2 = start.copy()
+                    s2[i] += dk * _TWO_PI
+                    starts.append(np.clip(s2, lo, hi))
+            for s0 in starts:
+                j, d = self._refine(u, s0)
+                if d < best_d:
+                    best_j, best_d = j, d
+        return best_j, best_d
+
+    def _refine(self, u, j0, iters: int = 40):
+        lo, hi = self.lower_rad, self.upper_rad
+        j = j0.copy()
+        d = float(quat_angle(self.forward(j), u))
+        eps = 1e-7
+        for _ in range(iters):
+            if d < 1e-12:
+                break
+            # residual: rotation vector of target relative to current (body frame), via small-step Jacobian
+            r0 = self._rotvec_err(j, u)
+            jac = np.empty((3, 3))
+            for k in range(3):
+                dj = j.copy()
+                dj[k] += eps
+                jac[:, k] = (self._rotvec_err(dj, u) - r0) / eps
+            step, *_ = np.linalg.lstsq(jac, -r0, rcond=1e-9)
+            improved = False
+            for scale in (1.0, 0.5, 0.25, 0.1):
+                cand = np.clip(j + scale * step, lo, hi)
+                dc = float(quat_angle(self.forward(cand), u))
+                if dc < d - 1e-15:
+                    j, d, improved = cand, dc, True
+                    break
+            if not improved:
+                break
+        return j, d
+
+    def _rotvec_err(self, j, u):
+        from gimbalctl.rotation import quat_conjugate, quat_multiply
+        e = quat_multiply(quat_conjugate(self.forward(j)), u)
+        if e[0] < 0:
+            e = -e
+        vn = np.linalg.norm(e[1:])
+        if vn < 1e-300:
+            return np.zeros(3)
+        ang = 2.0 * math.atan2(vn, e[0])
+        return e[1:] / vn * ang
+
+    def _raise_unreachable(self, u, index):
+        joints, dist = self.nearest_reachable(u)
+        where = "" if index is None else f" (path sample {index})"
+        limits = ", ".join(
+            f"{n} [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}]"
+            for n, lo, hi in zip(JOINT_NAMES, self._lo, self._hi)
+        )
+        msg = (
+            f"orientation q = {np.round(u, 9).tolist()} (w, x, y, z){where} is unreachable within the "
+            f"joint limits (deg: {limits}); the nearest reachable orientation is "
+            f"{math.degrees(dist):.3f} deg away, at joints {_fmt_joints_deg(joints)}"
+        )
+        err = UnreachableError(msg)
+        err.distance_rad = float(dist)
+        err.nearest_joints = np.asarray(joints, dtype=float)
+        err.index = index
+        raise err
+
+
+def keyhole_half_angle_rad(rate_rad_s, max_velocity_rad_s, max_accel_rad_s2):
+    """Half-angle (rad) of the cone around the pan axis that a constant-rate pass at ``rate_rad_s``
+    cannot enter without exceeding the pan joint's limits (gimbal-math.md section 7):
+
+        max(asin(min(1, rate / v_max)), rate * sqrt(0.65 / a_max))
+
+    Broadcasts over array inputs; ``rate`` is taken by magnitude. Raises ``ValueError`` for
+    non-positive or non-finite limits.
+    """
+    rate = np.abs(np.asarray(rate_rad_s, dtype=float))
+    v = np.asarray(max_velocity_rad_s, dtype=float)
+    a = np.asarray(max_accel_rad_s2, dtype=float)
+    if not np.all(np.isfinite(rate)):
+        raise ValueError(f"rate_rad_s must be finite; got {rate_rad_s!r}")
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"max_velocity_rad_s must be finite and > 0; got {max_velocity_rad_s!r}")
+    if not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise ValueError(f"max_accel_rad_s2 must be finite and > 0; got {max_accel_rad_s2!r}")
+    out = np.maximum(np.arcsin(np.minimum(1.0, rate / v)), rate * np.sqrt(0.65 / a))
+    return float(out) if out.ndim == 0 else out

@@ -1,0 +1,577 @@
+"""Vectorised quaternion maths for gimbalctl (pure numpy, no I/O).
+
+Conventions (fixed for the whole project):
+
+* Quaternions are **scalar-first** ``(w, x, y, z)`` arrays of shape ``(..., 4)``; the product is the
+  **Hamilton** product; rotations are **active** (``quat_rotate(q, v)`` turns the vector ``v``) in
+  right-handed frames. ``q`` and ``-q`` are the same rotation.
+* Every public function that takes a quaternion validates it with :func:`validate_quat`: a wrong shape,
+  a NaN/infinite component or a zero quaternion raises ``ValueError`` naming the argument, the index of
+  the first bad element and its value.
+* Functions whose result only makes sense for a *rotation* (``quat_rotate``, ``quat_to_matrix``,
+  ``quat_to_transform``, ``quat_to_axis_angle``, ``quat_to_euler``, ``quat_angle``, ``slerp``)
+  **normalise their input first**, so any non-zero quaternion is accepted and means the rotation of
+  its direction. ``quat_multiply`` and ``quat_conjugate`` are plain algebra and do not normalise.
+  Functions that *return* rotations (``matrix_to_quat``, ``quat_from_axis_angle``,
+  ``euler_to_quat``, ``slerp``) return unit quaternions.
+* Euler sequences use scipy's strings: three letters from ``xyz``, all upper case (intrinsic,
+  rotating axes) or all lower case (extrinsic, fixed axes), no two consecutive letters equal; 12
+  sequences x 2 = 24 conventions. ``euler_to_quat([a, b, c], "ZYX")`` is Rz(a) Ry(b) Rx(c), the gimbal
+  chain. Angle ranges match scipy: first and third angle in [-pi, pi), middle angle in
+  [-pi/2, pi/2] (Tait-Bryan, three different axes) or [0, pi] (proper Euler, first == third axis).
+  ``quat_to_euler`` uses the direct method of Bernardes & Viollet (PLoS ONE 17(11): e0276302, 2022),
+  as scipy does, which keeps the middle angle accurate to full precision right up to the singular
+  configurations. At an exactly singular rotation (middle angle within 1e-12 rad of its singular
+  value) the third angle is set to 0, as scipy does, without a warning.
+
+All angles are radians.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+__all__ = [
+    "validate_quat",
+    "quat_canonical",
+    "quat_multiply",
+    "quat_conjugate",
+    "quat_normalize",
+    "quat_rotate",
+    "quat_to_matrix",
+    "quat_to_transform",
+    "matrix_to_quat",
+    "quat_from_axis_angle",
+    "quat_to_axis_angle",
+    "euler_to_quat",
+    "quat_to_euler",
+    "quat_angle",
+    "slerp",
+    "IDENTITY",
+]
+
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+"""The identity rotation as a scalar-first quaternion ``(w, x, y, z)``."""
+
+# Middle Euler angle within this distance (rad) of 0 / pi counts as exactly singular.
+_EULER_SINGULAR_EPS = 1e-12
+# Below this quaternion-space angle (rad) slerp falls back to normalised lerp.
+_SLERP_LERP_EPS = 1e-9
+
+
+# --------------------------------------------------------------------------------------------
+# validation helpers
+# --------------------------------------------------------------------------------------------
+
+def _as_float_array(a, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of real numbers; got {a!r}") from exc
+    return arr
+
+
+def _fmt_index(shape: tuple[int, ...], flat_index: int) -> str:
+    if not shape:
+        return ""
+    idx = np.unravel_index(flat_index, shape)
+    return "[" + ", ".join(str(int(i)) for i in idx) + "]"
+
+
+def _first_bad(mask: np.ndarray) -> int:
+    return int(np.flatnonzero(mask.reshape(-1))[0])
+
+
+def validate_quat(q, name: str = "q") -> np.ndarray:
+    """Return ``q`` as a float ndarray of shape ``(..., 4)`` (scalar-first ``(w, x, y, z)``).
+
+    Raises ``ValueError`` naming ``name``, the index of the first offending quaternion and its value
+    if the shape is not ``(..., 4)``, a component is NaN or infinite, or a quaternion is zero. Does
+    NOT require unit norm (use :func:`quat_normalize` for that).
+    """
+    return _validate(q, name)[0]
+
+
+def _validate(q, name: str):
+    """validate_quat, also returning the squared norms."""
+    arr = _as_float_array(q, name)
+    if arr.ndim == 0 or arr.shape[-1] != 4:
+        raise ValueError(
+            f"{name} must be a quaternion array of shape (..., 4) scalar-first (w, x, y, z); "
+            f"got shape {arr.shape}"
+        )
+    norm2 = np.einsum("...i,...i->...", arr, arr)
+    if np.isfinite(norm2).all() and (norm2 > 0.0).all():
+        return arr, norm2  # fast path: NaN and inf would have propagated into norm2
+    finite = np.isfinite(arr)
+    if not finite.all():
+        bad_rows = ~finite.all(axis=-1)
+        i = _first_bad(bad_rows)
+        bad = arr.reshape(-1, 4)[i]
+        raise ValueError(
+            f"{name} must be finite; got {name}{_fmt_index(arr.shape[:-1], i)} = {bad.tolist()}"
+        )
+    zero = ~(norm2 > 0.0)
+    if zero.any():
+        i = _first_bad(zero)
+        bad = arr.reshape(-1, 4)[i]
+        raise ValueError(
+            f"{name} must be a non-zero quaternion; got {name}{_fmt_index(arr.shape[:-1], i)} = "
+            f"{bad.tolist()} (norm 0)"
+        )
+    return arr, norm2  # finite components whose squares overflow
+
+
+def _unit(q, name: str, copy: bool = False) -> np.ndarray:
+    """Validated unit quaternions. Quaternions already unit to rounding (|norm^2 - 1| <= 1e-15) are
+    passed through bit for bit (so ``slerp(q0, q1, 0) == q0`` exactly for unit ``q0``); the others are
+    divided by their norm. Without ``copy`` the input array itself may be returned."""
+    arr, norm2 = _validate(q, name)
+    near_unit = np.abs(norm2 - 1.0) <= 1e-15
+    if near_unit.all():
+        return arr.copy() if copy else arr
+    if not np.isfinite(norm2).all():
+        # huge but finite components: scale first to avoid overflow
+        arr = arr / np.max(np.abs(arr), axis=-1, keepdims=True)
+        norm2 = np.einsum("...i,...i->...", arr, arr)
+        near_unit = np.zeros(norm2.shape, dtype=bool)
+    scale = np.where(near_unit, 1.0, 1.0 / np.sqrt(norm2))
+    return arr * scale[..., None]
+
+
+def _validate_vectors(v, name: str, size: int = 3) -> np.ndarray:
+    arr = _as_float_array(v, name)
+    if arr.ndim == 0 or arr.shape[-1] != size:
+        raise ValueError(f"{name} must have shape (..., {size}); got shape {arr.shape}")
+    finite = np.isfinite(arr)
+    if not finite.all():
+        bad_rows = ~finite.all(axis=-1)
+        i = _first_bad(bad_rows)
+        raise ValueError(
+            f"{name} must be finite; got {name}{_fmt_index(arr.shape[:-1], i)} = "
+            f"{arr.reshape(-1, size)[i].tolist()}"
+        )
+    return arr
+
+
+def _validate_finite(a, name: str) -> np.ndarray:
+    arr = _as_float_array(a, name)
+    finite = np.isfinite(arr)
+    if not finite.all():
+        i = _first_bad(~finite)
+        raise ValueError(
+            f"{name} must be finite; got {name}{_fmt_index(arr.shape, i)} = {arr.reshape(-1)[i]}"
+        )
+    return arr
+
+
+# --------------------------------------------------------------------------------------------
+# basic algebra
+# --------------------------------------------------------------------------------------------
+
+def quat_canonical(q) -> np.ndarray:
+    """Return the unit quaternion of the same rotation in the canonical hemisphere.
+
+    Input and output are scalar-first ``(w, x, y, z)``, shape ``(..., 4)``; the input is normalised.
+    Canonical means ``w > 0``, or ``w == 0`` and the first non-zero of ``x, y, z`` positive (the same
+    rule as scipy's ``canonical=True``).
+    """
+    u = _unit(q, "q")
+    w, x, y, z = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
+    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
+    return np.where(flip[..., None], -u, u)
+
+
+def quat_multiply(p, q) -> np.ndarray:
+    """Hamilton product ``p * q`` of scalar-first ``(w, x, y, z)`` quaternions, broadcasting.
+
+    As rotations, ``quat_multiply(p, q)`` applies ``q`` first, then ``p`` (matrix ``R(p) @ R(q)``).
+    Not commutative. Inputs are not normalised (plain quaternion algebra).
+    """
+    p = validate_quat(p, "p")
+    q = validate_quat(q, "q")
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        (
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ),
+        axis=-1,
+    )
+
+
+def quat_conjugate(q) -> np.ndarray:
+    """Conjugate ``(w, -x, -y, -z)`` of scalar-first quaternions ``(..., 4)``; the inverse rotation
+    for unit quaternions. Not normalised."""
+    q = validate_quat(q, "q")
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_normalize(q) -> np.ndarray:
+    """Unit quaternion(s) ``q / |q|`` (scalar-first ``(w, x, y, z)``, shape ``(..., 4)``); the sign is
+    kept; quaternions already unit to rounding are returned unchanged. Raises ``ValueError`` for
+    zero, NaN or infinite input."""
+    return _unit(q, "q", copy=True)
+
+
+def quat_rotate(q, v) -> np.ndarray:
+    """Rotate vectors ``v`` (``(..., 3)``) by the rotations ``q`` (scalar-first ``(w, x, y, z)``,
+    ``(..., 4)``): ``q v q*``, i.e. ``quat_to_matrix(q) @ v``. Broadcasts; ``q`` is normalised."""
+    u = _unit(q, "q")
+    v = _validate_vectors(v, "v")
+    w = u[..., :1]
+    r = u[..., 1:]
+    t = 2.0 * np.cross(r, v)
+    return v + w * t + np.cross(r, t)
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of scalar-first quaternions ``(w, x, y, z)`` ``(..., 4)``.
+
+    ``q`` is normalised first; ``q`` and ``-q`` give the same matrix. Active rotation:
+    ``quat_to_matrix(q) @ v == quat_rotate(q, v)``.
+    """
+    u = _unit(q, "q")
+    w, x, y, z = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    m = np.empty(u.shape[:-1] + (3, 3))
+    m[..., 0, 0] = 1.0 - 2.0 * (yy + zz)
+    m[..., 0, 1] = 2.0 * (xy - wz)
+    m[..., 0, 2] = 2.0 * (xz + wy)
+    m[..., 1, 0] = 2.0 * (xy + wz)
+    m[..., 1, 1] = 1.0 - 2.0 * (xx + zz)
+    m[..., 1, 2] = 2.0 * (yz - wx)
+    m[..., 2, 0] = 2.0 * (xz - wy)
+    m[..., 2, 1] = 2.0 * (yz + wx)
+    m[..., 2, 2] = 1.0 - 2.0 * (xx + yy)
+    return m
+
+
+def quat_to_transform(q, translation=None) -> np.ndarray:
+    """Homogeneous transforms ``(..., 4, 4)`` with the rotation of scalar-first quaternions ``q``
+    ``(w, x, y, z)`` (normalised) and an optional ``translation`` ``(..., 3)`` (default zero)."""
+    rot = quat_to_matrix(q)
+    if translation is None:
+        shape = rot.shape[:-2]
+        trans = np.zeros(shape + (3,))
+    else:
+        trans = _validate_vectors(translation, "translation")
+        shape = np.broadcast_shapes(rot.shape[:-2], trans.shape[:-1])
+        rot = np.broadcast_to(rot, shape + (3, 3))
+        trans = np.broadcast_to(trans, shape + (3,))
+    t = np.zeros(shape + (4, 4))
+    t[..., :3, :3] = rot
+    t[..., :3, 3] = trans
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def matrix_to_quat(m) -> np.ndarray:
+    """Unit scalar-first quaternions ``(w, x, y, z)`` ``(..., 4)`` of rotation matrices ``(..., 3, 3)``.
+
+    Shepperd's method: the quaternion component with the largest magnitude (chosen from the trace
+    and the diagonal) is computed first and the others are divided by it, so every rotation,
+    including 180-degree turns, is handled to full precision. The result is in the canonical
+    hemisphere (see :func:`quat_canonical`). A slightly non-orthogonal matrix gives the quaternion of
+    a nearby rotation. Raises ``ValueError`` for a wrong shape, non-finite entries or a matrix that is
+    not close to a rotation (determinant <= 0 or far from orthogonal).
+    """
+    m = _as_float_array(m, "m")
+    if m.ndim < 2 or m.shape[-2:] != (3, 3):
+        raise ValueError(f"m must be rotation matrices of shape (..., 3, 3); got shape {m.shape}")
+    finite = np.isfinite(m).all(axis=(-2, -1))
+    if not finite.all():
+        i = _first_bad(~finite)
+        raise ValueError(
+            f"m must be finite; got m{_fmt_index(m.shape[:-2], i)} = {m.reshape(-1, 3, 3)[i].tolist()}"
+        )
+    # orthogonality / handedness check (loose: accept rounding noise of composed matrices)
+    mtm = np.einsum("...ji,...jk->...ik", m, m)
+    orth_err = np.abs(mtm - np.eye(3)).max(axis=(-2, -1))
+    det = np.linalg.det(m) if m.size else np.ones(m.shape[:-2])
+    bad = (orth_err > 1e-3) | (det <= 0)
+    if np.any(bad):
+        i = _first_bad(np.asarray(bad))
+        raise ValueError(
+            f"m must be a rotation matrix (orthogonal, det +1); got m{_fmt_index(m.shape[:-2], i)} "
+            f"= {m.reshape(-1, 3, 3)[i].tolist()} (det {np.reshape(det, -1)[i]:.6g}, "
+            f"|M^T M - I| {np.reshape(orth_err, -1)[i]:.3g})"
+        )
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    # 4*w^2 = 1 + tr, 4*x^2 = 1 + m00 - m11 - m22, ...
+    cand = np.stack((tr, m00, m11, m22), axis=-1)
+    choice = np.argmax(cand, axis=-1)
+    q = np.empty(m.shape[:-2] + (4,))
+    # case w largest
+    s = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2.0  # 4w
+    with np.errstate(divide="ignore", invalid="ignore"):
+        qw = np.stack((0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s), axis=-1)
+        s = np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 0.0)) * 2.0  # 4x
+        qx = np.stack(((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s), axis=-1)
+        s = np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 0.0)) * 2.0  # 4y
+        qy = np.stack(((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s), axis=-1)
+        s = np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 0.0)) * 2.0  # 4z
+        qz = np.stack(((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s), axis=-1)
+    c = choice[..., None]
+    q = np.where(c == 0, qw, np.where(c == 1, qx, np.where(c == 2, qy, qz)))
+    return quat_canonical(q)
+
+
+# --------------------------------------------------------------------------------------------
+# axis-angle
+# --------------------------------------------------------------------------------------------
+
+def quat_from_axis_angle(axis, angle) -> np.ndarray:
+    """Unit scalar-first quaternions ``(w, x, y, z)`` for rotations by ``angle`` (rad, ``(...)``)
+    about ``axis`` (``(..., 3)``, normalised here; must be non-zero). Broadcasts."""
+    axis = _validate_vectors(axis, "axis")
+    angle = _validate_finite(angle, "angle")
+    n = np.linalg.norm(axis, axis=-1)
+    if np.any(n == 0):
+        i = _first_bad(np.asarray(n == 0))
+        raise ValueError(f"axis must be non-zero; got axis{_fmt_index(np.shape(n), i)} = [0, 0, 0]")
+    unit_axis = axis / n[..., None]
+    half = 0.5 * angle
+    s = np.sin(half)[..., None]
+    w = np.cos(half)[..., None]
+    shape = np.broadcast_shapes(unit_axis.shape[:-1], np.shape(angle))
+    return np.concatenate(
+        (np.broadcast_to(w, shape + (1,)), np.broadcast_to(s * unit_axis, shape + (3,))), axis=-1
+    )
+
+
+def quat_to_axis_angle(q) -> tuple[np.ndarray, np.ndarray]:
+    """Axis ``(..., 3)`` (unit) and angle ``(...)`` in [0, pi] of scalar-first quaternions
+    ``(w, x, y, z)`` (normalised first; ``q`` and ``-q`` give the same result). For the identity the
+    axis is ``(1, 0, 0)``. The angle is ``2 atan2(|v|, |w|)``, accurate near 0 and near pi."""
+    u = _unit(q, "q")
+    w = u[..., 0]
+    v = u[..., 1:]
+    sgn = np.where(w < 0, -1.0, 1.0)
+    v = v * sgn[..., None]
+    vn = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(vn, np.abs(w))
+    safe = vn > 0
+    denom = np.where(safe, vn, 1.0)
+    axis = np.where(safe[..., None], v / denom[..., None], np.array([1.0, 0.0, 0.0]))
+    return axis, angle
+
+
+# --------------------------------------------------------------------------------------------
+# Euler angles
+# --------------------------------------------------------------------------------------------
+
+_SEQ_RE_INTRINSIC = re.compile(r"^[XYZ]{3}$")
+_SEQ_RE_EXTRINSIC = re.compile(r"^[xyz]{3}$")
+
+
+def _parse_seq(seq) -> tuple[list[int], bool]:
+    if not isinstance(seq, str) or len(seq) != 3:
+        raise ValueError(
+            f"seq must be 3 axis letters, all from 'XYZ' (intrinsic) or all from 'xyz' (extrinsic); "
+            f"got {seq!r}"
+        )
+    intrinsic = bool(_SEQ_RE_INTRINSIC.match(seq))
+    extrinsic = bool(_SEQ_RE_EXTRINSIC.match(seq))
+    if not (intrinsic or extrinsic):
+        raise ValueError(
+            f"seq must be 3 axis letters, all from 'XYZ' (intrinsic) or all from 'xyz' (extrinsic), "
+            f"not mixed; got {seq!r}"
+        )
+    if seq[0] == seq[1] or seq[1] == seq[2]:
+        raise ValueError(f"seq must not repeat an axis in consecutive positions; got {seq!r}")
+    return ["xyz".index(ch) for ch in seq.lower()], intrinsic
+
+
+def _elementary(axis: int, angle: np.ndarray) -> np.ndarray:
+    q = np.zeros(np.shape(angle) + (4,))
+    half = 0.5 * angle
+    q[..., 0] = np.cos(half)
+    q[..., 1 + axis] = np.sin(half)
+    return q
+
+
+def euler_to_quat(angles, seq: str) -> np.ndarray:
+    """Unit scalar-first quaternions ``(w, x, y, z)`` ``(..., 4)`` from Euler angles ``(..., 3)`` (rad).
+
+    ``seq`` as in scipy: upper case intrinsic (``"ZYX"`` -> Rz(a0) Ry(a1) Rx(a2), the gimbal chain
+    R = Rz(pan) Ry(tilt) Rx(roll)), lower case extrinsic (``"xyz"`` -> Rz(a2) Ry(a1) Rx(a0)).
+    """
+    axes, intrinsic = _parse_seq(seq)
+    a = _validate_vectors(angles, "angles")
+    q0 = _elementary(axes[0], a[..., 0])
+    q1 = _elementary(axes[1], a[..., 1])
+    q2 = _elementary(axes[2], a[..., 2])
+    if intrinsic:
+        q = _mul_raw(_mul_raw(q0, q1), q2)
+    else:
+        q = _mul_raw(q2, _mul_raw(q1, q0))
+    return q
+
+
+def _mul_raw(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        (
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ),
+        axis=-1,
+    )
+
+
+def _wrap_pi(a):
+    """Wrap angles to [-pi, pi) like scipy."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def quat_to_euler(q, seq: str) -> np.ndarray:
+    """Euler angles ``(..., 3)`` (rad) of scalar-first quaternions ``(w, x, y, z)`` ``(..., 4)``.
+
+    ``q`` is normalised first. ``seq`` and the angle ranges follow scipy's ``as_euler`` (see the module
+    docstring): first/third angle in [-pi, pi), middle in [-pi/2, pi/2] (Tait-Bryan) or [0, pi]
+    (proper Euler). Direct Bernardes-Viollet method (no matrix, no asin), accurate up to the
+    singular configurations; exactly at them the third angle is 0 (no warning is issued).
+    """
+    axes, intrinsic = _parse_seq(seq)
+    u = _unit(q, "q")
+    extrinsic = not intrinsic
+    if intrinsic:
+        axes = axes[::-1]
+    i, j, k = axes
+    symmetric = i == k
+    if symmetric:
+        k = 3 - i - j
+    sign = float((i - j) * (j - k) * (k - i) // 2)
+    qw = u[..., 0]
+    qi, qj, qk = u[..., 1 + i], u[..., 1 + j], u[..., 1 + k]
+    if symmetric:
+        a, b, c, d = qw, qi, qj, qk * sign
+    else:
+        a = qw - qj
+        b = qi + qk * sign
+        c = qj + qw
+        d = qk * sign - qi
+    middle = 2.0 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    half_sum = np.arctan2(b, a)
+    half_diff = np.arctan2(d, c)
+    case1 = np.abs(middle) <= _EULER_SINGULAR_EPS
+    case2 = np.abs(middle - np.pi) <= _EULER_SINGULAR_EPS
+    singular = case1 | case2
+    first = half_sum - half_diff
+    third = half_sum + half_diff
+    if singular.any():
+        degenerate = np.where(case1, 2.0 * half_sum, 2.0 * half_diff * (-1.0 if extrinsic else 1.0))
+        if extrinsic:
+            first = np.where(singular, degenerate, first)
+            third = np.where(singular, 0.0, third)
+        else:
+            # positions are reversed below: "third" here becomes angle 0 of the result
+            third = np.where(singular, degenerate, third)
+            first = np.where(singular, 0.0, first)
+    if not symmetric:
+        third = third * sign
+        middle = middle - 0.5 * np.pi
+    if extrinsic:
+        out = np.stack((first, middle, third), axis=-1)
+    else:
+        out = np.stack((third, middle, first), axis=-1)
+    return _wrap_pi(out)
+
+
+# --------------------------------------------------------------------------------------------
+# distances and interpolation
+# --------------------------------------------------------------------------------------------
+
+def quat_angle(p, q) -> np.ndarray:
+    """Geodesic angle (rad, in [0, pi]) between the rotations of scalar-first quaternions ``p`` and
+    ``q`` (``(..., 4)``, broadcast, normalised first); ``q`` and ``-q`` are the same rotation.
+    Computed as ``4 atan2(min|p -+ q|, max|p -+ q|)``, accurate for tiny and for 180-degree angles."""
+    p = _unit(p, "p")
+    q = _unit(q, "q")
+    dm = np.linalg.norm(p - q, axis=-1)
+    dp = np.linalg.norm(p + q, axis=-1)
+    # |p - q| = 2 sin(phi / 2), |p + q| = 2 cos(phi / 2) with phi the quaternion-space angle, which is
+    # half the rotation angle
+    return 4.0 * np.arctan2(np.minimum(dm, dp), np.maximum(dm, dp))
+
+
+def slerp(q0, q1, t, shortest: bool = True) -> np.ndarray:
+    """Spherical linear interpolation from ``q0`` (t = 0) to ``q1`` (t = 1).
+
+    ``q0``, ``q1``: scalar-first ``(w, x, y, z)`` quaternions ``(4,)`` or ``(..., 4)`` (normalised
+    first). ``t``: scalar or array; it gets a trailing axis and broadcasts against the batch shape of
+    ``q0``/``q1`` with numpy rules, so ``q0, q1 (4,)`` with ``t (N,)`` gives ``(N, 4)``, and ``q0, q1
+    (N, 4)`` with ``t (N,)`` interpolates pairwise. Values of ``t`` outside [0, 1] extrapolate along the
+    same great circle.
+
+    ``shortest=True`` (default) takes the short arc: if ``q0 . q1 < 0``, ``-q1`` is used, and t = 1
+    returns that ``-q1`` (the same rotation). ``shortest=False`` keeps the given hemisphere (may
+    turn the long way round, by more than 180 degrees). Exact at t = 0 and t = 1; for quaternions
+    closer than 1e-9 rad the normalised linear interpolation is used (no division by a tiny sine).
+    Constant angular rate in t. Returns unit quaternions.
+    """
+    a = _unit(q0, "q0")
+    b = _unit(q1, "q1")
+    t = _validate_finite(t, "t")
+    dot = np.einsum("...i,...i->...", a, b)
+    if shortest:
+        flip = dot < 0
+        if np.any(flip):
+            b = np.where(flip[..., None], -b, b)
+            dot = np.abs(dot)
+    # quaternion-space angle between a and b, accurate for small and large values
+    dm = np.linalg.norm(b - a, axis=-1)
+    dp = np.linalg.norm(b + a, axis=-1)
+    theta = 2.0 * np.arctan2(dm, dp)
+    tt = t[..., None]
+    small = theta < _SLERP_LERP_EPS
+    antipodal = theta > np.pi - _SLERP_LERP_EPS  # only possible with shortest=False
+    regular = ~(small | antipodal)
+    if np.all(regular):
+        if a.ndim == 1 and b.ndim == 1:
+            # one pair, many t: two sines and a (M, 2) @ (2, 4) product (fast path)
+            th = float(theta)
+            s = math.sin(th)
+            tf = t.reshape(-1)
+            coef = np.empty((tf.shape[0], 2))
+            np.sin((1.0 - tf) * th, out=coef[:, 0])
+            np.sin(tf * th, out=coef[:, 1])
+            coef /= s
+            # exact end points even if np.sin and math.sin differ in the last bit
+            coef[tf == 0.0] = (1.0, 0.0)
+            coef[tf == 1.0] = (0.0, 1.0)
+            return (coef @ np.stack((a, b))).reshape(t.shape + (4,))
+        th = theta[..., None]
+        s = np.sin(th)
+        return (np.sin((1.0 - tt) * th) / s) * a + (np.sin(tt * th) / s) * b
+    # general path with per-element cases
+    th = theta[..., None]
+    safe_th = np.where(regular[..., None], th, 1.0)
+    s = np.sin(safe_th)
+    out_slerp = (np.sin((1.0 - tt) * safe_th) / s) * a + (np.sin(tt * safe_th) / s) * b
+    lerp = (1.0 - tt) * a + tt * b
+    lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True) if np.any(small) else lerp
+    # antipodal: great circle through a perpendicular quaternion, half turn in q-space per t
+    perp = np.stack((-a[..., 1], a[..., 0], -a[..., 3], a[..., 2]), axis=-1)
+    out_anti = np.cos(np.pi * tt) * a + np.sin(np.pi * tt) * perp
+    out = np.where(small[..., None], lerp, out_slerp)
+    out = np.where(antipodal[..., None], out_anti, out)
+    # exact end points whatever the case
+    out = np.where(tt == 0.0, a, np.where(tt == 1.0, b, out))
+    return out
+
