@@ -1,0 +1,173 @@
+"""Tests of gimbalctl.trajfile: the shipped trajectory files load, and malformed files fail precisely."""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gimbalctl.errors import TrajectoryFileError
+from gimbalctl.kinematics import GimbalKinematics
+from gimbalctl.trajfile import chain_quat_from_euler_rad, load_trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+TRAJ_DIR = ROOT / "config" / "trajectories"
+
+
+def write(tmp_path, text, name="t.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+HEAD = '[trajectory]\nname = "x"\n'
+
+
+# ---------------------------------------------------------------------------------- shipped files
+@pytest.mark.parametrize("name", ["tour.toml", "near_lock.toml", "pan_sweep.toml", "multiturn.toml",
+                                  "figure8.csv"])
+def test_shipped_files_load(name):
+    spec = load_trajectory(TRAJ_DIR / name)
+    assert spec.source == TRAJ_DIR / name
+    assert len(spec.waypoints) >= 3
+    assert spec.interpolation in ("slerp", "smooth")
+    for w in spec.waypoints:
+        assert w.quat.shape == (4,)
+        assert abs(np.linalg.norm(w.quat) - 1) < 1e-12
+
+
+def test_tour_fields():
+    spec = load_trajectory(TRAJ_DIR / "tour.toml")
+    assert spec.name == "tour"
+    assert spec.waypoints[0].t == 0.0
+    assert spec.waypoints[1].duration == 1.5 and spec.waypoints[1].t is None
+    assert spec.waypoints[3].t is None and spec.waypoints[3].duration is None
+    assert spec.waypoints[-1].t == 15.0
+    assert spec.waypoints[1].label == "right"
+
+
+def test_euler_deg_is_the_gimbal_chain(tmp_path):
+    p = write(tmp_path, HEAD + "[[waypoint]]\neuler_deg = [90, 30, -20]\n")
+    q = load_trajectory(p).waypoints[0].quat
+    expect = GimbalKinematics().forward(np.radians([90, 30, -20]))
+    assert np.allclose(q, expect, atol=1e-12)
+    assert np.allclose(chain_quat_from_euler_rad(*np.radians([90, 30, -20])), expect, atol=1e-12)
+
+
+def test_defaults_name_from_stem_and_slerp(tmp_path):
+    p = write(tmp_path, "[[waypoint]]\nquat = [1, 0, 0, 0]\n", name="my_move.toml")
+    spec = load_trajectory(p)
+    assert spec.name == "my_move" and spec.interpolation == "slerp"
+
+
+# ------------------------------------------------------------------------------- normalisation
+def test_nearly_unit_quaternion_normalised_silently(tmp_path):
+    p = write(tmp_path, HEAD + "[[waypoint]]\nquat = [1.0005, 0, 0, 0]\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        q = load_trajectory(p).waypoints[0].quat
+    assert np.allclose(q, [1, 0, 0, 0])
+
+
+def test_far_from_unit_quaternion_warns_naming_waypoint(tmp_path):
+    p = write(tmp_path, HEAD + "[[waypoint]]\nquat = [1, 0, 0, 0]\n[[waypoint]]\nlabel = \"b\"\n"
+                              "quat = [0, 0, 0, 2]\n")
+    with pytest.warns(UserWarning, match=r"waypoint 2 of 2 \('b'\).*'quat'.*norm 2"):
+        q = load_trajectory(p).waypoints[1].quat
+    assert np.allclose(q, [0, 0, 0, 1])
+
+
+# ----------------------------------------------------------------------------------- TOML errors
+@pytest.mark.parametrize("body, pattern", [
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\n[[waypoint]]\nt = 1.0\n",
+     r"waypoint 2 of 2: missing orientation.*'quat'.*'euler_deg'"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\neuler_deg = [0, 0, 0]\n",
+     r"waypoint 1 of 1: both 'quat' = \[1, 0, 0, 0\] and 'euler_deg' = \[0, 0, 0\]"),
+    ("[[waypoint]]\nquat = [nan, 0, 0, 1]\n", r"waypoint 1 of 1: key 'quat' = \[nan, 0, 0, 1\].*finite"),
+    ("[[waypoint]]\nquat = [1, inf, 0, 0]\n", r"key 'quat' = \[1, inf, 0, 0\].*finite"),
+    ("[[waypoint]]\nquat = [0, 0, 0, 0]\n", r"key 'quat' = \[0, 0, 0, 0\].*zero quaternion"),
+    ("[[waypoint]]\nquat = [1, 0, 0]\n", r"key 'quat' = \[1, 0, 0\]: expected a list of 4 numbers"),
+    ("[[waypoint]]\neuler_deg = [0, \"a\", 0]\n", r"key 'euler_deg' = \[0, 'a', 0\]: expected a list of 3"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 2.0\n[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 1.0\n",
+     r"waypoint 2 of 2: key 't' = 1.0: times not increasing.*t >= 2 s"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 1.0\n[[waypoint]]\nquat = [1, 0, 0, 0]\nduration = 2.0\n"
+     "[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 2.5\n",
+     r"waypoint 3 of 3: key 't' = 2.5: times not increasing.*t >= 3 s"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\nspeed = 3\n", r"waypoint 1 of 1: unknown key 'speed' = 3"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\nduration = 1.0\n",
+     r"waypoint 1 of 1: key 'duration' = 1.0: the first waypoint has no previous"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\n[[waypoint]]\nquat = [1, 0, 0, 0]\nduration = -1.0\n",
+     r"waypoint 2 of 2: key 'duration' = -1.0: must be > 0"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\n[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 1.0\nduration = 1.0\n",
+     r"waypoint 2 of 2: both 't' = 1.0 and 'duration' = 1.0"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\nt = \"soon\"\n", r"key 't' = 'soon': expected a number of seconds"),
+])
+def test_toml_waypoint_errors(tmp_path, body, pattern):
+    p = write(tmp_path, HEAD + body)
+    with pytest.raises(TrajectoryFileError, match=re.escape(str(p)) + ".*" + pattern):
+        load_trajectory(p)
+
+
+@pytest.mark.parametrize("text, pattern", [
+    ('[trajectory]\ninterpolation = "cubic"\n[[waypoint]]\nquat = [1, 0, 0, 0]\n',
+     r"\[trajectory\]: key 'interpolation' = 'cubic': expected one of \['slerp', 'smooth'\]"),
+    ('[trajectory]\nspeed = 1\n[[waypoint]]\nquat = [1, 0, 0, 0]\n', r"\[trajectory\]: unknown key\(s\) \['speed'\]"),
+    ('[trajectory]\nname = "x"\n[waypoints]\nquat = [1, 0, 0, 0]\n', r"top level: unknown key\(s\) \['waypoints'\]"),
+    ('[trajectory]\nname = "x"\n', r"top level: no \[\[waypoint\]\] entries"),
+    ('[trajectory\nname = "x"\n', r"not valid TOML"),
+])
+def test_toml_file_errors(tmp_path, text, pattern):
+    p = write(tmp_path, text)
+    with pytest.raises(TrajectoryFileError, match=re.escape(str(p)) + ": " + pattern):
+        load_trajectory(p)
+
+
+def test_missing_file_and_unknown_suffix(tmp_path):
+    with pytest.raises(TrajectoryFileError, match=r"nope\.toml: cannot read"):
+        load_trajectory(tmp_path / "nope.toml")
+    with pytest.raises(TrajectoryFileError, match=r"expected \.toml or \.csv"):
+        load_trajectory(write(tmp_path, "x", name="a.json"))
+
+
+def test_trajectory_file_error_is_a_config_error():
+    from gimbalctl.errors import ConfigError
+    assert issubclass(TrajectoryFileError, ConfigError)
+
+
+# ------------------------------------------------------------------------------------------- CSV
+def test_csv_quat_and_euler(tmp_path):
+    p = write(tmp_path, "# comment\nt,w,x,y,z\n0,1,0,0,0\n\n0.5, 0.7071068, 0, 0, 0.7071068\n", name="a.csv")
+    spec = load_trajectory(p)
+    assert spec.name == "a" and spec.interpolation == "smooth"
+    assert [w.t for w in spec.waypoints] == [0.0, 0.5]
+    assert np.allclose(spec.waypoints[1].quat, [math.sqrt(0.5), 0, 0, math.sqrt(0.5)])
+    assert spec.waypoints[1].label == "line 5"
+    p2 = write(tmp_path, "t,pan_deg,tilt_deg,roll_deg\n0,0,0,0\n1,90,30,-20\n", name="b.csv")
+    q = load_trajectory(p2).waypoints[1].quat
+    assert np.allclose(q, GimbalKinematics().forward(np.radians([90, 30, -20])))
+
+
+@pytest.mark.parametrize("text, pattern", [
+    ("time,w,x,y,z\n0,1,0,0,0\n", r"line 1: header 'time,w,x,y,z': expected 't,w,x,y,z'"),
+    ("t,w,x,y,z\n", r"line 1: no data lines"),
+    ("t,w,x,y,z\n0,1,0,0,0\n1,1,0,abc,0\n", r"line 3: column 'y' = 'abc': expected a number"),
+    ("t,w,x,y,z\n0,1,0,0,0\n1,1,0,0\n", r"line 3: '1,1,0,0' has 4 fields: expected 5"),
+    ("t,w,x,y,z\n0,1,0,0,0\n1,1,0,0,0\n1,1,0,0,0\n", r"line 4: column 't' = '1': times not increasing"),
+    ("t,w,x,y,z\n0,0,0,0,0\n", r"line 2: key 'w,x,y,z' = '0,0,0,0': a zero quaternion"),
+    ("t,w,x,y,z\n0,nan,0,0,0\n", r"line 2: column 'w' = 'nan': must be finite"),
+    ("t,w,x,y,z\n-1,1,0,0,0\n", r"line 2: column 't' = '-1': must be >= 0"),
+])
+def test_csv_errors(tmp_path, text, pattern):
+    p = write(tmp_path, text, name="s.csv")
+    with pytest.raises(TrajectoryFileError, match=re.escape(str(p)) + ": " + pattern):
+        load_trajectory(p)
+
+
+def test_csv_far_from_unit_warns_naming_line(tmp_path):
+    p = write(tmp_path, "t,w,x,y,z\n0,1,0,0,0\n1,2,0,0,0\n", name="s.csv")
+    with pytest.warns(UserWarning, match=r"line 3: key 'w,x,y,z' = '2,0,0,0' has norm 2"):
+        load_trajectory(p)
