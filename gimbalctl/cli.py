@@ -1262,41 +1262,61 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 # ---- sim ------------------------------------------------------------------------------------
 
-class _Terminate(Exception):
-    pass
+def _sim_bus_for(config, bus_file: str | None, clock):
+    """The simulated bus `gimbalctl sim` serves: from ``bus_file``, else from the gimbal config
+    (its ids, models, zero positions and baud rate: the same bus ``sim://`` builds in-process)."""
+    import sim
+
+    if bus_file is not None:
+        if not Path(bus_file).is_file():
+            raise ConfigError(f"simulated bus file {bus_file!r} not found; expected a TOML file "
+                              "such as config/sim_bus.toml")
+        try:
+            return sim.SimulatedBus.from_toml(bus_file, clock=clock)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"simulated bus file {bus_file!r}: {exc}") from None
+    specs = [sim.ServoSpec(id=ax.id, model=ax.model,
+                           position_ticks=int(round(2048 + ax.zero_deg * 4096.0 / 360.0)),
+                           baud=config.baud)
+             for ax in config.axis_list]
+    return sim.SimulatedBus(specs, clock=clock)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    import threading
+
     import sim
     from sim.pty_server import PtyServer
 
-    if args.bus is not None and not Path(args.bus).is_file():
-        raise ConfigError(f"simulated bus file {args.bus!r} not found")
-    clock = sim.WallClock()
-    bus = sim.SimulatedBus.from_toml(args.bus, clock=clock) if args.bus else sim.SimulatedBus(clock=clock)
+    config = _load_config(args)
+    bus = _sim_bus_for(config, args.bus, sim.WallClock())
+    stop = threading.Event()
 
-    def on_term(signum, frame):
-        raise _Terminate()
+    def on_signal(signum, frame):
+        stop.set()
 
-    old = signal.signal(signal.SIGTERM, on_term)
+    in_main = threading.current_thread() is threading.main_thread()
+    old = {}
+    if in_main:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
     try:
-        with PtyServer(bus, baud=args.baud) as server:
+        with PtyServer(bus) as server:
             path = server.device_path
+            ids = list(bus.ids)
             if _want_json(args):
-                _json_out({"device_path": path, "ids": list(bus.ids),
+                _json_out({"device_path": path, "ids": ids,
                            "command": f"gimbalctl --port {path} status"})
             else:
                 _out(path)
                 _out(f"gimbalctl --port {path} status")
-            _err(f"simulated gimbal (servo ids {', '.join(map(str, bus.ids))}) serving on {path}; "
-                 "Ctrl-C to stop")
-            try:
-                while True:
-                    time.sleep(3600)
-            except (KeyboardInterrupt, _Terminate):
+            desc = ", ".join(f"id {s.id} {s.model}" for s in (bus.servo(i) for i in ids))
+            _err(f"simulated gimbal serving on {path} ({desc}); Ctrl-C to stop")
+            while not stop.wait(0.5):
                 pass
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     _err("simulated gimbal stopped")
     return EXIT_OK
 
@@ -1404,6 +1424,7 @@ def _setup_logging(verbosity: int) -> None:
     handler.setFormatter(_LogFormatter(verbose=verbosity > 0))
     handler.addFilter(_LogFilter(hold_errors=verbosity <= 0))
     _PENDING_ERRORS.clear()
+    _RECENT.clear()
     handler._gimbalctl_cli = True  # type: ignore[attr-defined]
     root.addHandler(handler)
     logging.getLogger("gimbalctl").setLevel(level)

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -245,3 +247,494 @@ def test_verbose_shows_traceback(tmp_path, capsys):
     cfg.write_text("bogus_key = 3\n")
     assert cli.main(["-v", "--config", str(cfg), "status"]) == 3
     assert "Traceback" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# Fixtures: trajectory files and a pty-served simulated gimbal
+# ---------------------------------------------------------------------------------------------
+
+GOOD_TRAJ = """\
+[trajectory]
+name = "cli-test"
+
+[[waypoint]]
+quat = [1, 0, 0, 0]
+t = 0.0
+
+[[waypoint]]
+euler_deg = [60, 20, 0]
+duration = 1.0
+label = "right"
+
+[[waypoint]]
+euler_deg = [-30, -10, 15]
+label = "left"
+"""
+
+# passes 5 deg from tilt = 90 (lock_warn_deg is 14.6 in the default config)
+NEAR_LOCK_TRAJ = """\
+[[waypoint]]
+quat = [1, 0, 0, 0]
+t = 0.0
+
+[[waypoint]]
+euler_deg = [0, 85, 0]
+duration = 1.5
+"""
+
+
+@pytest.fixture
+def traj_file(tmp_path) -> Path:
+    p = tmp_path / "good.toml"
+    p.write_text(GOOD_TRAJ)
+    return p
+
+
+@pytest.fixture
+def lock_file(tmp_path) -> Path:
+    p = tmp_path / "lock.toml"
+    p.write_text(NEAR_LOCK_TRAJ)
+    return p
+
+
+@pytest.fixture
+def pty_sim():
+    """A simulated gimbal served on a pty in this process (for fault injection); yields the server."""
+    import sim
+    from sim.pty_server import PtyServer
+
+    bus = sim.SimulatedBus(clock=sim.WallClock())
+    with PtyServer(bus) as server:
+        yield server
+
+
+def _last_line(text: str) -> str:
+    lines = [l for l in text.strip().splitlines() if l.strip()]
+    return lines[-1] if lines else ""
+
+
+# ---------------------------------------------------------------------------------------------
+# Every subcommand as a subprocess on sim://
+# ---------------------------------------------------------------------------------------------
+
+def test_status_subprocess_json():
+    r = run_cli("--port", VPORT, "status", "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    data = json.loads(r.stdout)
+    assert list(data["axes"]) == ["pan", "tilt", "roll"]
+    for name, ax in data["axes"].items():
+        for key in ("id", "model", "position_deg", "velocity_dps", "temperature_c",
+                    "input_voltage_v", "torque", "hardware_errors"):
+            assert key in ax, (name, key)
+    assert data["quaternion_wxyz"] == pytest.approx([1, 0, 0, 0], abs=1e-6)
+    assert data["lock_margin_deg"] == pytest.approx(90.0, abs=1e-6)
+
+
+def test_status_text(capsys):
+    assert cli.main(["--port", VPORT, "status"]) == 0
+    out = capsys.readouterr().out
+    assert "quat (w,x,y,z) = 1.000000,0.000000,0.000000,0.000000" in out
+    assert "lock margin  90.00 deg" in out
+    for name in ("pan", "tilt", "roll"):
+        assert name in out
+
+
+def test_scan_subprocess():
+    r = run_cli("--port", VPORT, "scan", "--ids", "0-6", "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    data = json.loads(r.stdout)
+    assert [(s["id"], s["model"], s["baud"], s["axis"]) for s in data["servos"]] == [
+        (1, "XM430-W350", 1000000, "pan"), (2, "XM430-W350", 1000000, "tilt"),
+        (3, "XM430-W350", 1000000, "roll")]
+    assert all(isinstance(s["firmware"], int) for s in data["servos"])
+
+
+def test_scan_other_baud_finds_nothing(capsys):
+    assert cli.main(["--port", VPORT, "scan", "--ids", "1-3", "--baud", "57600"]) == 0
+    assert "no servo answered" in capsys.readouterr().out
+
+
+def test_goto_subprocess_euler():
+    r = run_cli("--port", VPORT, "goto", "--euler", "60,20,-10", "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    data = json.loads(r.stdout)
+    fj = data["final_joints_deg"]
+    assert (fj["pan"], fj["tilt"], fj["roll"]) == (pytest.approx(60, abs=0.3),
+                                                  pytest.approx(20, abs=0.3),
+                                                  pytest.approx(-10, abs=0.3))
+    assert data["final_error_deg"] < 0.3
+
+
+def test_goto_quat_non_unit_is_normalised(capsys):
+    # 90 deg about z, given with norm 2
+    h = math.sqrt(0.5) * 2
+    assert cli.main(["--port", VPORT, "goto", "--quat", f"{h},0,0,{h}"]) == 0
+    cap = capsys.readouterr()
+    assert "normalised" in cap.err
+    assert "reached pan 90." in cap.out or "reached pan 89.9" in cap.out
+
+
+def test_goto_quat_negative_first_component(capsys):
+    # -q is the same rotation as q: 90 deg about z
+    h = math.sqrt(0.5)
+    assert cli.main(["--port", VPORT, "goto", f"--quat=-{h},0,0,-{h}"]) == 0
+    out = capsys.readouterr().out
+    assert "reached pan 90." in out or "reached pan 89.9" in out
+
+
+@pytest.mark.parametrize("quat, needle", [
+    ("1,0,0", "got 3"),
+    ("0,0,0,0", "zero quaternion"),
+    ("nan,0,0,0", "finite"),
+])
+def test_goto_bad_quaternion_exit_2(quat, needle, capsys):
+    assert cli.main(["--port", VPORT, "goto", "--quat", quat]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_goto_bad_quaternion_subprocess():
+    r = run_cli("--port", VPORT, "goto", "--quat", "1,0,0")
+    assert r.returncode == 2
+    assert "invalid --quat '1,0,0'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_goto_unreachable_exit_6_subprocess():
+    # roll 175 deg is beyond the +-170 roll limit, and the flipped branch needs tilt 180
+    r = run_cli("--port", VPORT, "goto", "--euler", "0,0,175")
+    assert r.returncode == 6, r.stderr
+    assert "unreachable" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_goto_on_lock_error_refused_exit_7(capsys):
+    assert cli.main(["--port", VPORT, "goto", "--euler", "0,86,0", "--on-lock", "error"]) == 7
+    err = capsys.readouterr().err
+    assert "refused (gimbal lock)" in err
+
+
+def test_goto_warns_before_moving(capsys):
+    assert cli.main(["--port", VPORT, "goto", "--euler", "0,86,0"]) == 0
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    warn = [i for i, l in enumerate(lines) if l.startswith("warning: gimbal lock")]
+    moving = [i for i, l in enumerate(lines) if l.startswith("moving to")]
+    assert len(warn) == 1, err          # one line, not repeated by a log record
+    assert moving and warn[0] < moving[0]
+
+
+def test_plan_subprocess_json(traj_file):
+    r = run_cli("plan", str(traj_file), "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    rep = json.loads(r.stdout)
+    assert rep["waypoints"] == 3 and rep["name"] == "cli-test"
+    assert len(rep["segments"]) == 2
+    assert rep["segments"][0]["requested_s"] == pytest.approx(1.0)
+    assert rep["duration_s"] >= 1.0
+    for n in ("pan", "tilt", "roll"):
+        assert rep["peak_joint_rates_dps"][n] <= rep["velocity_limits_dps"][n] + 1e-6
+    assert rep["min_lock_margin_deg"] == pytest.approx(70.0, abs=0.5)
+    assert rep["lock_windows"] == []
+
+
+def test_plan_plot(lock_file, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "plan.png"
+    assert cli.main(["plan", str(lock_file), "--plot", str(png)]) == 0
+    assert f"plot written to {png}" in capsys.readouterr().out
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_text_reports_lock_window(lock_file, capsys):
+    assert cli.main(["plan", str(lock_file)]) == 0
+    cap = capsys.readouterr()
+    assert "near lock" in cap.out and "min margin 5.00 deg" in cap.out
+    assert cap.err.count("warning: gimbal lock") == 1
+
+
+def test_plan_missing_matplotlib_exit_8(traj_file, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)   # makes `import matplotlib` fail
+    assert cli.main(["plan", str(traj_file), "--plot", str(tmp_path / "x.png")]) == 8
+    err = capsys.readouterr().err
+    assert "gimbalctl[plot]" in err and "matplotlib" in err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_play_subprocess_record_and_progress(traj_file, tmp_path):
+    rec = tmp_path / "rec.csv"
+    r = run_cli("--port", VPORT, "play", str(traj_file), "--record", str(rec), "--progress")
+    assert r.returncode == 0, r.stderr
+    assert "largest tracking error" in r.stdout and "overrun" in r.stdout
+    assert "segment 2/2" in r.stderr and "lock margin" in r.stderr
+    header = rec.read_text().splitlines()[0].split(",")
+    assert header[:2] == ["t_s", "phase"] and "tracking_error_deg" in header
+    assert len(rec.read_text().splitlines()) > 50
+
+
+def test_play_json_summary(traj_file, capsys):
+    assert cli.main(["--port", VPORT, "--json", "play", str(traj_file)]) == 0
+    import json
+
+    s = json.loads(capsys.readouterr().out)
+    assert s["overruns"] >= 0 and s["max_tracking_error_deg"] < 1.0
+    assert s["planned_duration_s"] > 1.0 and s["aborted"] is False
+
+
+def test_play_on_lock_error_subprocess(lock_file):
+    r = run_cli("--port", VPORT, "play", str(lock_file), "--on-lock", "error")
+    assert r.returncode == 7, r.stderr
+    assert "refused (gimbal lock)" in _last_line(r.stderr)
+    assert "Traceback" not in r.stderr
+
+
+def test_play_missing_file_subprocess(tmp_path):
+    r = run_cli("--port", VPORT, "play", str(tmp_path / "nope.toml"))
+    assert r.returncode == 3
+    assert "nope.toml" in r.stderr and "not found" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("content, needle", [
+    ("[[waypoint]\nquat = [1,0,0,0]\n", "TOML"),
+    ("[[waypoint]]\nquat = [1,0,0]\nt = 0\n[[waypoint]]\nquat = [1,0,0,0]\nt = 1\n", "quat"),
+    ("[[waypoint]]\nquat = [0,0,0,0]\nt = 0\n[[waypoint]]\nquat = [1,0,0,0]\nt = 1\n", "quat"),
+    ("[[waypoint]]\nquaternion = [1,0,0,0]\n", "quaternion"),
+])
+def test_malformed_trajectory_exit_3(content, needle, tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text(content)
+    assert cli.main(["plan", str(p)]) == 3
+    err = capsys.readouterr().err
+    assert "trajectory file error" in err and "bad.toml" in err
+    assert needle.lower() in err.lower()
+    assert "Traceback" not in err
+
+
+def test_malformed_trajectory_subprocess(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("t,w,x,y,z\n0,1,0,0,0\nzero,1,0,0,0\n")
+    r = run_cli("--port", VPORT, "play", str(p))
+    assert r.returncode == 3, r.stderr
+    assert "bad.csv" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_record_subprocess_then_play(tmp_path):
+    out = tmp_path / "taught.toml"
+    r = run_cli("--port", VPORT, "record", str(out), "--duration", "1", "--rate", "20")
+    assert r.returncode == 0, r.stderr
+    assert "torque is off" in r.stderr
+    assert out.is_file() and "recorded 21 samples" in r.stdout
+    # refuses to overwrite without --force
+    assert cli.main(["--port", VPORT, "record", str(out), "--duration", "1"]) == 2
+    assert cli.main(["--port", VPORT, "play", str(out)]) == 0
+
+
+def test_record_keeps_moving_samples(tmp_path, monkeypatch, capsys):
+    """Teach mode on a hand-moved gimbal (orientation() patched to sweep pan at 30 deg/s)."""
+    import numpy as np
+
+    from gimbalctl.controller import Gimbal
+    from gimbalctl.trajfile import load_trajectory
+
+    def orientation(self):
+        t = self.clock.now()
+        pan = math.radians(30.0) * t
+        return np.array([math.cos(pan / 2), 0.0, 0.0, math.sin(pan / 2)])
+
+    monkeypatch.setattr(Gimbal, "orientation", orientation)
+    out = tmp_path / "sweep.toml"
+    assert cli.main(["--port", VPORT, "record", str(out), "--duration", "2", "--rate", "50",
+                     "--min-angle-deg", "5"]) == 0
+    spec = load_trajectory(out)
+    # 60 deg in 2 s, one waypoint per >= 5 deg: first + 12 + possibly the last
+    assert 12 <= len(spec.waypoints) <= 14
+    qs = np.array([w.quat for w in spec.waypoints])
+    pans = np.degrees(2 * np.arctan2(qs[:, 3], qs[:, 0]))
+    assert pans[0] == pytest.approx(0.0, abs=1e-6) and pans[-1] == pytest.approx(60.0, abs=1e-3)
+    assert np.all(np.diff(pans) > 0)
+    monkeypatch.undo()
+    assert cli.main(["plan", str(out)]) == 0
+
+
+def test_calibrate_print_subprocess():
+    r = run_cli("--port", VPORT, "calibrate", "--print", "--yes")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("zero_deg = 0.000") == 3 and "[axes.tilt]" in r.stdout
+
+
+def test_calibrate_without_file_needs_config(tmp_path, capsys):
+    os.chdir(tmp_path)   # no ./config/gimbal.toml here: built-in defaults
+    assert cli.main(["--port", VPORT, "calibrate", "--yes"]) == 3
+    assert "--print" in capsys.readouterr().err
+
+
+def test_torque_subprocess():
+    for state in ("on", "off"):
+        r = run_cli("--port", VPORT, "torque", state)
+        assert r.returncode == 0, r.stderr
+        assert f"torque {state}" in r.stdout
+
+
+def test_reboot_subprocess_and_unknown_axis():
+    r = run_cli("--port", VPORT, "reboot", "tilt")
+    assert r.returncode == 0, r.stderr
+    assert "rebooted tilt (id 2)" in r.stdout
+    r = run_cli("--port", VPORT, "reboot", "yaw")
+    assert r.returncode == 2
+    assert "unknown axis 'yaw': expected pan, tilt or roll" in r.stderr
+
+
+def test_reboot_all(capsys):
+    assert cli.main(["--port", VPORT, "reboot"]) == 0
+    assert capsys.readouterr().out.count("rebooted") == 3
+
+
+# ---------------------------------------------------------------------------------------------
+# Communication errors, faults, Ctrl-C
+# ---------------------------------------------------------------------------------------------
+
+def test_missing_serial_port_exit_4(capsys):
+    assert cli.main(["--port", "/dev/gimbalctl-no-such-tty", "status"]) == 4
+    err = capsys.readouterr().err
+    assert "communication error" in err and "/dev/gimbalctl-no-such-tty" in err
+
+
+def test_absent_servo_exit_4(tmp_path, capsys):
+    bus = tmp_path / "bus.toml"
+    bus.write_text("[bus]\nbaud = 1000000\n[[servo]]\nid = 1\nmodel = 'XM430-W350'\n")
+    assert cli.main(["--port", f"sim://?bus={bus}&clock=virtual", "status"]) == 4
+    err = capsys.readouterr().err
+    assert "id 2" in err and "gimbalctl scan" in err
+
+
+def test_bad_sim_option_exit_4(capsys):
+    assert cli.main(["--port", "sim://?clock=sundial", "status"]) == 4
+    assert "sundial" in capsys.readouterr().err
+
+
+def test_hardware_fault_status_play_reboot(pty_sim, traj_file, capsys):
+    """Over a pty: a tilt overload shows in status, makes play fail with exit 5, reboot clears it."""
+    port = pty_sim.device_path
+    pty_sim.bus.faults.hardware_error(2, "overload")
+    assert cli.main(["--port", port, "status", "--json"]) == 0
+    import json
+
+    data = json.loads(capsys.readouterr().out)
+    assert data["axes"]["tilt"]["hardware_errors"] == ["overload"]
+    assert data["axes"]["pan"]["hardware_errors"] == []
+
+    assert cli.main(["--port", port, "play", str(traj_file)]) == 5
+    err = capsys.readouterr().err
+    assert "servo fault" in _last_line(err) and "tilt" in _last_line(err)
+    assert "Traceback" not in err
+
+    assert cli.main(["--port", port, "reboot", "tilt"]) == 0
+    capsys.readouterr()
+    assert cli.main(["--port", port, "status", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["axes"]["tilt"]["hardware_errors"] == []
+
+
+def test_ctrl_c_exit_130(traj_file, monkeypatch, capsys):
+    from gimbalctl.controller import Gimbal
+
+    def interrupted(self, *a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Gimbal, "execute", interrupted)
+    assert cli.main(["--port", VPORT, "play", str(traj_file)]) == 130
+    assert "interrupted" in capsys.readouterr().err
+
+
+def test_ctrl_c_during_playback_saves_record(traj_file, tmp_path, monkeypatch, capsys):
+    """A KeyboardInterrupt raised mid-stream (from the progress callback) stops, saves, exits 130."""
+    calls = {"n": 0}
+    orig = cli._Progress.__call__
+
+    def progress(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 30:
+            raise KeyboardInterrupt
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(cli._Progress, "__call__", progress)
+    rec = tmp_path / "partial.csv"
+    assert cli.main(["--port", VPORT, "play", str(traj_file), "--record", str(rec)]) == 130
+    assert rec.is_file() and len(rec.read_text().splitlines()) > 10
+
+
+# ---------------------------------------------------------------------------------------------
+# `gimbalctl sim` as a subprocess, `status` over its pty
+# ---------------------------------------------------------------------------------------------
+
+def _read_lines(proc: subprocess.Popen, n: int, timeout_s: float) -> list[str]:
+    """The first ``n`` stdout lines of ``proc`` (raw reads with a deadline: no pipe deadlock)."""
+    import select
+
+    deadline = time.monotonic() + timeout_s
+    buf = b""
+    fd = proc.stdout.fileno()
+    while buf.count(b"\n") < n:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise AssertionError(f"no line from `gimbalctl sim` within {timeout_s} s: {buf!r}")
+        ready, _, _ = select.select([fd], [], [], left)
+        if ready:
+            chunk = os.read(fd, 1024)
+            if not chunk:
+                raise AssertionError(f"`gimbalctl sim` exited: {proc.wait()} {buf!r}")
+            buf += chunk
+    return buf.decode().splitlines()[:n]
+
+
+@pytest.mark.pty
+def test_sim_subprocess_status_over_pty(tmp_path):
+    env = dict(os.environ)
+    env.pop("GIMBALCTL_CONFIG", None)
+    env.pop("GIMBALCTL_PORT", None)
+    proc = subprocess.Popen([sys.executable, "-m", "gimbalctl", "sim"], cwd=str(REPO), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        path, copy_line = _read_lines(proc, 2, 10.0)
+        assert path.startswith("/dev/"), path
+        assert copy_line == f"gimbalctl --port {path} status"
+        r = run_cli("--port", path, "status")
+        assert r.returncode == 0, r.stderr
+        assert "quat (w,x,y,z) = 1.000000,0.000000,0.000000,0.000000" in r.stdout
+        # state persists in the served simulation: move, then calibrate there
+        r = run_cli("--port", path, "goto", "--euler", "10,5,-3")
+        assert r.returncode == 0, r.stderr
+        cfg = tmp_path / "gimbal.toml"
+        cfg.write_text((REPO / "config" / "gimbal.toml").read_text())
+        r = run_cli("--config", str(cfg), "--port", path, "calibrate", "--yes")
+        assert r.returncode == 0, r.stderr
+        import tomllib
+
+        axes = tomllib.loads(cfg.read_text())["axes"]
+        assert axes["pan"]["zero_deg"] == pytest.approx(10, abs=0.2)
+        assert axes["tilt"]["zero_deg"] == pytest.approx(5, abs=0.2)
+        assert axes["roll"]["zero_deg"] == pytest.approx(-3, abs=0.2)
+        assert "# Per axis: servo id" in cfg.read_text()  # comments kept
+        r = run_cli("--config", str(cfg), "--port", path, "status", "--json")
+        import json
+
+        joints = json.loads(r.stdout)["joints_deg"]
+        assert all(abs(v) < 0.1 for v in joints.values()), joints
+        assert all(not ax["torque"] for ax in json.loads(r.stdout)["axes"].values())
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    assert proc.returncode == 0, err
+    assert b"stopped" in err and b"Traceback" not in err
