@@ -102,9 +102,9 @@ class GimbalKinematics:
         self._lo = [float(v) for v in self.lower_rad]
         self._hi = [float(v) for v in self.upper_rad]
         self._w = [float(v) for v in self.weights]
-        self._unlimited = [
-            math.isinf(lo) and math.isinf(hi) for lo, hi in zip(self._lo, self._hi)
-        ]
+        self._lo_finite = [math.isfinite(v) for v in self._lo]
+        self._hi_finite = [math.isfinite(v) for v in self._hi]
+        self._unlimited = [not (a or b) for a, b in zip(self._lo_finite, self._hi_finite)]
 
     @staticmethod
     def _vec3(v, name: str) -> np.ndarray:
@@ -205,6 +205,11 @@ class GimbalKinematics:
         formulas are homogeneous). Returns pan, roll in (-2 pi, 2 pi) (not wrapped), tilt, |cos tilt|,
         the half angles hs, hd used at the poles (up: s = pan - roll = 2 hd; down: s = pan + roll =
         2 hs), and 2 |q|^2. Works in cache-sized blocks (about 2x faster than whole-array ops)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return GimbalKinematics._branch_a_blocks(q)
+
+    @staticmethod
+    def _branch_a_blocks(q: np.ndarray):
         n = q.shape[0]
         res = np.empty((7, n))
         pan, tilt, roll, cos_tilt, hs, hd, tot = res
@@ -231,8 +236,8 @@ class GimbalKinematics:
         tilt -= 0.5 * np.pi
         np.add(hs, hd, out=pan)
         np.subtract(hs, hd, out=roll)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos_tilt *= 2.0
+        cos_tilt *= 2.0
+        with np.errstate(divide="ignore"):
             cos_tilt /= tot
         return pan, tilt, roll, cos_tilt, hs, hd, tot
 
@@ -262,19 +267,18 @@ class GimbalKinematics:
     def _copy_scalar(self, a: float, ref: float, i: int):
         """The copy a + 2 pi k nearest ref within joint i's limits, or None."""
         k = round((ref - a) / _TWO_PI)
-        if self._unlimited[i]:
-            return a + _TWO_PI * k
+        v = a + _TWO_PI * k
         lo, hi = self._lo[i], self._hi[i]
-        if not math.isinf(lo):
+        if lo <= v <= hi:  # the common case (always true for an unlimited joint)
+            return v
+        if self._lo_finite[i]:
             k_lo = math.ceil((lo - _LIMIT_TOL - a) / _TWO_PI)
             if k < k_lo:
                 k = k_lo
-        if not math.isinf(hi):
+        if self._hi_finite[i]:
             k_hi = math.floor((hi + _LIMIT_TOL - a) / _TWO_PI)
             if k > k_hi:
                 k = k_hi
-            if not math.isinf(lo) and k_hi < k_lo:
-                return None
         v = a + _TWO_PI * k
         if v < lo:
             if v < lo - _LIMIT_TOL:
@@ -291,13 +295,17 @@ class GimbalKinematics:
         return w[0] * (c[0] - ref[0]) ** 2 + w[1] * (c[1] - ref[1]) ** 2 + w[2] * (c[2] - ref[2]) ** 2
 
     def _candidate(self, base, ref):
-        out = []
-        for i in range(3):
-            v = self._copy_scalar(base[i], ref[i], i)
-            if v is None:
-                return None
-            out.append(v)
-        return out
+        c = self._copy_scalar
+        p = c(base[0], ref[0], 0)
+        if p is None:
+            return None
+        t = c(base[1], ref[1], 1)
+        if t is None:
+            return None
+        r = c(base[2], ref[2], 2)
+        if r is None:
+            return None
+        return [p, t, r]
 
     def _solve_scalar(self, pan, tilt, roll, cos_tilt, hs, hd, ref):
         """One sample. ``ref`` is a list of 3 floats or None (no preference: principal branch A).
@@ -380,30 +388,44 @@ class GimbalKinematics:
             arr = np.asarray(q, dtype=float)
         except (TypeError, ValueError):
             arr = validate_quat(q, "q")  # raises with the standard message
-        if arr.ndim == 0 or arr.shape[-1] != 4 or not np.isfinite(arr).all():
-            validate_quat(arr, "q")  # raises with the standard message
-        if near is not None:
-            near_arr = self._joints(near, "near")
-            if near_arr.shape != (3,):
-                raise ValueError(f"near must have shape (3,) [pan, tilt, roll] rad; got shape {near_arr.shape}")
-            ref0 = [float(v) for v in near_arr]
-        else:
-            ref0 = None
-        if arr.ndim == 1 or arr.size == 4:
-            w, x, y, z = (float(v) for v in arr.reshape(4))
+        ref0 = None if near is None else self._near(near)
+        if arr.shape == (4,):
+            # one quaternion: plain-float fast path (a control tick)
+            w, x, y, z = arr.tolist()
             pan, tilt, roll, cos_tilt, hs, hd, tot = self._branch_a_scalar(w, x, y, z)
-            if not tot > 0:
-                validate_quat(arr, "q")
+            if not (tot > 0 and math.isfinite(tot)):
+                validate_quat(arr, "q")  # raises for NaN, inf, zero
+                # huge but finite components: rescale and retry
+                w, x, y, z = (arr / np.max(np.abs(arr))).tolist()
+                pan, tilt, roll, cos_tilt, hs, hd, tot = self._branch_a_scalar(w, x, y, z)
             res = self._solve_scalar(pan, tilt, roll, cos_tilt, hs, hd, ref0)
             if res is None:
-                self._raise_unreachable(arr.reshape(4), None)
-            return np.array(res[0]).reshape(arr.shape[:-1] + (3,))
+                self._raise_unreachable(arr, None)
+            return np.array(res[0])
+        if arr.ndim == 0 or arr.shape[-1] != 4 or not np.isfinite(arr).all():
+            validate_quat(arr, "q")  # raises with the standard message
         flat = arr.reshape(-1, 4)
         pan, tilt, roll, cos_tilt, hs, hd, tot = self._branch_a(flat)
         if not (tot > 0).all():
-            validate_quat(arr, "q")
+            validate_quat(arr, "q")  # zero quaternions raise
+        if not np.isfinite(tot).all():
+            flat = flat / np.max(np.abs(flat), axis=1, keepdims=True)  # huge components
+            pan, tilt, roll, cos_tilt, hs, hd, tot = self._branch_a(flat)
         out = self._solve_path(flat, pan, tilt, roll, cos_tilt, hs, hd, ref0)
         return out.T.reshape(arr.shape[:-1] + (3,))
+
+    def _near(self, near):
+        try:
+            vals = np.asarray(near, dtype=float)
+        except (TypeError, ValueError):
+            vals = self._joints(near, "near")
+        if vals.shape != (3,):
+            self._joints(vals, "near")
+            raise ValueError(f"near must have shape (3,) [pan, tilt, roll] rad; got shape {vals.shape}")
+        ref = vals.tolist()
+        if not (math.isfinite(ref[0]) and math.isfinite(ref[1]) and math.isfinite(ref[2])):
+            self._joints(vals, "near")
+        return ref
 
     def _solve_path(self, q, pan, tilt, roll, cos_tilt, hs, hd, ref0):
         """Greedy path solve (each sample nearest the previous solution), vectorised by stretches.

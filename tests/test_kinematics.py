@@ -416,14 +416,9 @@ def test_property_solution_is_nearest_candidate(pan, tilt, roll, npan, ntilt, nr
     if kin.lock_margin(out) > 1e-6:
         # no turn copy of either branch within limits is nearer than the answer
         a = kin.inverse(q)
-        b = a + [np.pi, 0, np.pi]
-        b[1] = np.pi - a[1]
-        best = np.inf
-        for cand in (a, b):
-            for k0 in range(-5, 6):
-                for k1 in (-1, 0, 1):
-                    for k2 in (-1, 0, 1):
-                        c = cand + 2 * np.pi * np.array([k0, k1, k2])
-                        if kin.within_limits(c):
-                            best = min(best, float(np.sum((c - near) ** 2)))
+        b = np.array([a[0] + np.pi, np.pi - a[1], a[2] + np.pi])
+        k = np.stack(np.meshgrid(np.arange(-5, 6), [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1).reshape(-1, 3)
+        cands = np.concatenate([a + 2 * np.pi * k, b + 2 * np.pi * k])
+        cands = cands[kin.within_limits(cands)]
+        best = float(np.min(np.sum((cands - near) ** 2, axis=1)))
         assert float(np.sum((out - near) ** 2)) <= best + 1e-9
