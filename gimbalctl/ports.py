@@ -23,7 +23,9 @@ The margin is chosen per backend (:attr:`OpenedPort.timeout_margin_ms`) and can 
 handler (``ServoBus(packet_timeout_ms=...)`` does):
 
 * in-process sim: 5 ms (the simulated servos answer inside the write call, so any wait is a miss);
-* other device paths (pty, on-board UART): 10 ms (pty round trips measured 0.1 ms median, 5.4 ms max);
+* other device paths (pty, on-board UART): 30 ms. A pty round trip is 0.1-1 ms on an idle box, but
+  with the simulator in another process on a loaded 2-core machine replies were measured up to 38 ms
+  late (p99 29 ms); 10 ms gave spurious timeouts there;
 * USB-serial adapters: ``2 * latency_timer + 4`` ms, with the latency timer read from
   ``/sys/bus/usb-serial/devices/<tty>/latency_timer`` (6 ms at the recommended 1 ms; 36 ms at the
   kernel's default 16 ms; 36 ms when it cannot be read).
@@ -56,7 +58,7 @@ __all__ = ["OpenedPort", "DeliberateTimeout", "open_port", "register_scheme", "u
 
 SIM_FORM = "sim://[?bus=FILE][&clock=virtual|wall]"
 SIM_TIMEOUT_MARGIN_MS = 5.0
-DEVICE_TIMEOUT_MARGIN_MS = 10.0
+DEVICE_TIMEOUT_MARGIN_MS = 30.0
 SERIAL_POLL_TIMEOUT_S = 0.0002
 
 

@@ -146,7 +146,9 @@ def test_silent_servo_times_out_fast_and_port_not_left_busy(transport_bus):
     elapsed = time.monotonic() - t0
     assert isinstance(info.value, TimeoutError)
     assert isinstance(info.value.__cause__, CommError)
-    assert elapsed < 0.25, f"timeout took {elapsed:.3f} s"
+    # 3 attempts of the group read + one diagnostic ping per servo, each bounded by the margin
+    bound_s = 0.1 + 8 * b.handler.timeout_margin_ms / 1000.0
+    assert elapsed < bound_s, f"timeout took {elapsed:.3f} s (bound {bound_s:.3f} s)"
     assert b.handler.is_using is False
     with pytest.raises(CommTimeoutError, match=r"axis 'tilt', id 2.*gimbalctl scan"):
         b.ping(2)
