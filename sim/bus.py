@@ -33,7 +33,7 @@ from .protocol import (
     BROADCAST_ID, ERR_CRC, ERR_INSTRUCTION, MAX_ID, INST_ACTION, INST_BULK_READ, INST_BULK_WRITE,
     INST_CLEAR, INST_FACTORY_RESET, INST_FAST_BULK_READ, INST_FAST_SYNC_READ, INST_PING,
     INST_READ, INST_REBOOT, INST_REG_WRITE, INST_SYNC_READ, INST_SYNC_WRITE, INST_WRITE,
-    CorruptPacket, PacketParser, build_fast_status, build_status,
+    CorruptPacket, PacketParser, build_fast_status, build_status, build_status_fast,
 )
 from .servo import VirtualServo
 
@@ -147,25 +147,25 @@ class SimulatedBus:
     # ------------------------------------------------------------------ processing
     def process(self, data: bytes, baud: int) -> bytes:
         """Feed host->device bytes sent at ``baud``; return the device->host bytes."""
-        replies = self.process_timed(data, baud)
-        if not replies:
+        out = self._run(data, baud)
+        if not out:
             return b""
-        if len(replies) == 1:
-            return replies[0][1]
-        return b"".join(r[1] for r in replies)
+        faults = self.faults
+        if faults._drop or faults._corrupt:
+            pkts = []
+            for servo, pkt in out:
+                pkt = faults.filter(_ids_of(servo, pkt), pkt)
+                if pkt is not None:
+                    pkts.append(pkt)
+        else:
+            pkts = [pkt for _, pkt in out]
+        self.stats["tx_packets"] += len(pkts)
+        return pkts[0] if len(pkts) == 1 else b"".join(pkts)
 
     def process_timed(self, data: bytes, baud: int) -> list[tuple[float, bytes]]:
         """Like :meth:`process`, but each reply comes with its start time in seconds after
         the end of the request: Return Delay Time, then one servo after the other on the wire."""
-        now = self.clock.now()
-        out: list = []
-        for pkt in self._parser.feed(data, now):
-            if isinstance(pkt, CorruptPacket):
-                self.stats["rx_corrupt"] += 1
-                self._on_corrupt(pkt, baud, out)
-            else:
-                self.stats["rx_packets"] += 1
-                self._dispatch(pkt, baud, now, out)
+        out = self._run(data, baud)
         if not out:
             return []
         timed = []
@@ -184,10 +184,23 @@ class SimulatedBus:
                 timed.append((start, pkt))
         return timed
 
+    def _run(self, data: bytes, baud: int) -> list:
+        now = self.clock.now()
+        out: list = []
+        for pkt in self._parser.feed(data, now):
+            if pkt.__class__ is CorruptPacket:
+                self.stats["rx_corrupt"] += 1
+                self._on_corrupt(pkt, baud, out)
+            else:
+                self.stats["rx_packets"] += 1
+                self._dispatch(pkt, baud, now, out)
+        return out
+
     def _listening(self, baud: int, now: float):
-        faults = self.faults
+        disc = self.faults._disconnected
         return [s for s in self._servos
-                if s.baud == baud and now >= s.silent_until and not faults.is_disconnected(s)]
+                if s.spec.baud_rates[s.mem[8]] == baud and now >= s.silent_until
+                and (not disc or s not in disc)]
 
     def _on_corrupt(self, pkt: CorruptPacket, baud: int, out: list) -> None:
         if pkt.id > MAX_ID:
@@ -204,17 +217,26 @@ class SimulatedBus:
         if not listening:
             return
         if pid == BROADCAST_ID:
+            for s in listening:
+                s.advance(now)
+                s._last_comm = now
+            if inst == INST_SYNC_WRITE or inst == INST_SYNC_READ:  # the streaming hot path
+                if inst == INST_SYNC_WRITE:
+                    self._sync_write(prm, listening, now)
+                else:
+                    self._sync_read(prm, listening, now, out)
+                return
             targets = listening
             shadows = []
         else:
             targets = [s for s in listening if s.id == pid]
             shadows = [s for s in listening if s.shadow_id == pid and s.id != pid]
-        for s in targets:
-            s.advance(now)
-            s.note_comm(now)
-        for s in shadows:
-            s.advance(now)
-            s.note_comm(now)
+            for s in targets:
+                s.advance(now)
+                s._last_comm = now
+            for s in shadows:
+                s.advance(now)
+                s._last_comm = now
         bcast = pid == BROADCAST_ID
 
         if inst == INST_PING:
@@ -285,6 +307,39 @@ class SimulatedBus:
                 answer(s.clear_multi_turn(now))
             else:
                 answer(ERR_INSTRUCTION)
+
+    def _sync_write(self, prm: bytes, listening, now: float) -> None:
+        if len(prm) < 4:
+            return
+        addr = prm[0] | (prm[1] << 8)
+        n = prm[2] | (prm[3] << 8)
+        if n == 0 or (len(prm) - 4) % (n + 1):
+            return
+        goal_fast = addr == 116 and n == 4
+        for k in range(4, len(prm), n + 1):
+            dev_id = prm[k]
+            for s in listening:
+                if s.mem[7] == dev_id:
+                    if goal_fast:  # already advanced to now above
+                        s._write_goal_position(prm[k + 1:k + 5], now)
+                    else:
+                        s.write(addr, prm[k + 1:k + 1 + n], now)
+
+    def _sync_read(self, prm: bytes, listening, now: float, out: list) -> None:
+        if len(prm) < 5:
+            return
+        addr = prm[0] | (prm[1] << 8)
+        n = prm[2] | (prm[3] << 8)
+        position_only = addr == 132 and n == 4
+        for dev_id in prm[4:]:
+            for s in listening:
+                if s.mem[7] == dev_id and s.mem[68]:
+                    if position_only:  # Present Position: always readable, already advanced
+                        err, data = 0, s._present_position_bytes(now)
+                    else:
+                        err, data = s.read(addr, n, now)
+                    hes = s.mem[70]
+                    out.append((s, build_status_fast(dev_id, (err | 0x80) if hes else err, data)))
 
     def _group_write(self, inst: int, prm: bytes, listening, now: float) -> None:
         by_id: dict[int, list] = {}

@@ -16,11 +16,10 @@ stuffed, because the SDK reads them raw.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
-from functools import lru_cache
+from typing import NamedTuple
 
 __all__ = [
-    "CRC_TABLE", "crc16", "crc16_bytewise", "stuff", "destuff", "build_status", "build_fast_status",
+    "CRC_TABLE", "crc16", "crc16_bytewise", "stuff", "destuff", "build_status", "build_fast_status", "build_status_fast",
     "build_instruction", "PacketParser", "Packet", "CorruptPacket",
     "HEADER", "BROADCAST_ID", "MAX_ID",
     "INST_PING", "INST_READ", "INST_WRITE", "INST_REG_WRITE", "INST_ACTION",
@@ -111,13 +110,15 @@ def crc16(data, crc: int = 0) -> int:
     Processes two bytes per step with a 64 Ki-entry table derived from :data:`CRC_TABLE`;
     equal to :func:`crc16_bytewise` (a test checks it).
     """
-    if not isinstance(data, (bytes, bytearray)):
+    if data.__class__ is not bytes and data.__class__ is not bytearray:
         data = bytes(data)
     n = len(data)
     s = ((crc & 0xFF) << 8) | (crc >> 8)
     if n > 1:
         w = _WORD_TABLE
-        for word in _unpack_words(n >> 1)(data):
+        half = n >> 1
+        unpack = _UNPACKERS[half] if half < 64 else struct.Struct(f"<{half}H").unpack_from
+        for word in unpack(data):
             s = w[s ^ word]
     crc = ((s & 0xFF) << 8) | (s >> 8)
     if n & 1:
@@ -125,9 +126,7 @@ def crc16(data, crc: int = 0) -> int:
     return crc
 
 
-@lru_cache(maxsize=None)
-def _unpack_words(count: int):
-    return struct.Struct(f"<{count}H").unpack_from
+_UNPACKERS = [struct.Struct(f"<{k}H").unpack_from for k in range(64)]
 
 
 _PAT = b"\xff\xff\xfd"
@@ -159,6 +158,33 @@ def build_status(dev_id: int, error: int, params: bytes = b"") -> bytes:
     return _frame(dev_id, stuff(bytes((INST_STATUS, error)) + bytes(params)))
 
 
+_PREFIX_CACHE: dict = {}
+_STATUS_CACHE: dict = {}  # memo: a status packet is a pure function of (id, error, params)
+
+
+def build_status_fast(dev_id: int, error: int, params: bytes) -> bytes:
+    """Same bytes as :func:`build_status`, with the header's CRC cached per (id, error, length)."""
+    key = (dev_id, error, params)
+    pkt = _STATUS_CACHE.get(key)
+    if pkt is not None:
+        return pkt
+    if len(_STATUS_CACHE) >= 1024:
+        _STATUS_CACHE.clear()
+    if _PAT in params:
+        pkt = _STATUS_CACHE[key] = build_status(dev_id, error, params)
+        return pkt
+    n = len(params)
+    pkey = (dev_id, error, n)
+    pc = _PREFIX_CACHE.get(pkey)
+    if pc is None:
+        length = n + 4
+        prefix = HEADER + bytes((dev_id, length & 0xFF, length >> 8, INST_STATUS, error))
+        pc = _PREFIX_CACHE[pkey] = (prefix, crc16(prefix))
+    crc = crc16(params, pc[1]) if n else pc[1]
+    pkt = _STATUS_CACHE[key] = pc[0] + params + bytes((crc & 0xFF, crc >> 8))
+    return pkt
+
+
 def build_fast_status(entries) -> bytes:
     """One fast-read reply (0x8A/0x9A) from ID 0xFE: per device ``ERR ID DATA CRC``.
 
@@ -187,8 +213,7 @@ def build_instruction(dev_id: int, instruction: int, params: bytes = b"", *, stu
     return _frame(dev_id, body)
 
 
-@dataclass(frozen=True)
-class Packet:
+class Packet(NamedTuple):
     """A received instruction packet with a valid CRC; ``params`` already de-stuffed."""
 
     id: int
@@ -197,8 +222,7 @@ class Packet:
     raw_len: int
 
 
-@dataclass(frozen=True)
-class CorruptPacket:
+class CorruptPacket(NamedTuple):
     """A framed packet whose CRC did not match (never acted upon)."""
 
     id: int
@@ -223,6 +247,7 @@ class PacketParser:
         self.buf = bytearray()
         self.stale_s = stale_s
         self._last_rx = 0.0
+        self._seen: dict[bytes, list] = {}
 
     def reset(self) -> None:
         """Drop any partial packet."""
@@ -235,16 +260,26 @@ class PacketParser:
             buf.clear()
         self._last_rx = now
         if not buf:
-            # fast path: exactly one well-formed packet
+            # fast path: exactly one well-formed packet (validated ones are memoised: a packet's
+            # validity and content are a pure function of its bytes)
+            if data.__class__ is not bytes:
+                data = bytes(data)
+            hit = self._seen.get(data)
+            if hit is not None:
+                return hit
             n = len(data)
             if n >= 10 and data[0] == 0xFF and data[1] == 0xFF and data[2] == 0xFD and data[3] == 0:
                 length = data[5] | (data[6] << 8)
                 if length + 7 == n and 3 <= length <= MAX_LENGTH and data[4] in _VALID_IDS:
                     if crc16(data[: n - 2]) == (data[n - 2] | (data[n - 1] << 8)):
                         inst = data[7]
-                        if inst == INST_STATUS:
-                            return []
-                        return [Packet(data[4], inst, destuff(bytes(data[8 : n - 2])), n)]
+                        res = [] if inst == INST_STATUS else [
+                            Packet(data[4], inst, destuff(bytes(data[8 : n - 2])), n)]
+                        seen = self._seen
+                        if len(seen) >= 512:
+                            seen.clear()
+                        seen[data] = res
+                        return list(res)
         buf += data
         out: list = []
         while True:

@@ -478,6 +478,9 @@ class VirtualServo:
         mem = self.mem
         p, v = self._eval(t)
         pi = int(math.floor(p + 0.5))
+        if lo >= A_PPOS and hi <= A_VTRAJ:  # Present Position only: the streaming hot path
+            _S32.pack_into(mem, A_PPOS, pi)
+            return
         vi = int(math.floor(v / VEL_UNIT_TICKS_S + 0.5))
         _S32.pack_into(mem, A_PPOS, pi)
         _S32.pack_into(mem, A_PTRAJ, pi)
@@ -503,7 +506,7 @@ class VirtualServo:
             status |= 0x08
         status |= (self._prof_type & 0x3) << 4
         mem[A_MSTATUS] = status
-        _U16.pack_into(mem, A_TICK, int((t - self._boot_t) * 1000.0) % 32768)
+        _U16.pack_into(mem, A_TICK, int((t - self._boot_t) * 1000.0 + 1e-6) % 32768)
         if straining:
             load = self._get(A_CURLIM) if self._has(A_CURLIM) else 1000
             _S16.pack_into(mem, A_PCUR, load)
@@ -530,6 +533,20 @@ class VirtualServo:
         if (addr < 252 and end > 224) or end > 634:
             data = self._indirect_read(addr, data, now)
         return 0, data
+
+    def _present_position_bytes(self, t: float) -> bytes:
+        """Present Position (132, 4 bytes) at ``t``, also stored in the table."""
+        segs = self._segs
+        i = len(segs) - 1
+        while i > 0 and segs[i][0] > t:
+            i -= 1
+        t0, p, v0, a = segs[i]
+        dt = t - t0
+        if dt > 0:
+            p += v0 * dt + 0.5 * a * dt * dt
+        b = _S32.pack(int(math.floor(p + 0.5)))
+        self.mem[A_PPOS:A_PPOS + 4] = b
+        return b
 
     def _indirect_read(self, addr: int, data: bytes, now: float) -> bytes:
         out = bytearray(data)
