@@ -227,6 +227,13 @@ def _positive_float(name: str) -> Callable[[str], float]:
     return conv
 
 
+def _rate_hz(text: str) -> float:
+    value = _positive_float("rate")(text)
+    if value > 1000.0:
+        raise argparse.ArgumentTypeError(f"invalid rate {text!r}: expected 0 < HZ <= 1000")
+    return value
+
+
 def _nonneg_float(name: str) -> Callable[[str], float]:
     def conv(text: str) -> float:
         try:
@@ -444,7 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
             "when it is a terminal, or with --progress. At the end: largest tracking error and "
             "overruns. Exit is non-zero on a fault.")
     p.add_argument("file", metavar="FILE", help="trajectory file (.toml or .csv)")
-    p.add_argument("--rate", metavar="HZ", type=_positive_float("rate"), default=None,
+    p.add_argument("--rate", metavar="HZ", type=_rate_hz, default=None,
                    help="control rate in Hz (default: the config's control_rate_hz)")
     p.add_argument("--record", metavar="OUT.csv", default=None,
                    help="write commanded and measured samples to this CSV file")
@@ -464,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
             "write the samples as waypoints (quaternions W,X,Y,Z with times) to a TOML trajectory "
             "file that `gimbalctl play` accepts. Stops after --duration seconds, or on Ctrl-C.")
     p.add_argument("out", metavar="OUT.toml", help="trajectory file to write")
-    p.add_argument("--rate", metavar="HZ", type=_positive_float("rate"), default=10.0,
+    p.add_argument("--rate", metavar="HZ", type=_rate_hz, default=10.0,
                    help="sampling rate in Hz (default 10)")
     p.add_argument("--duration", metavar="S", type=_positive_float("duration"), default=None,
                    help="stop after this many seconds (default: until Ctrl-C)")
@@ -531,18 +538,8 @@ def _load_config(args: argparse.Namespace):
 
 
 def _with_on_lock(config, on_lock: str | None):
-    """Return the config with ``on_lock`` overridden (when given)."""
-    if on_lock is None:
-        return config
-    import dataclasses
-
-    if dataclasses.is_dataclass(config):
-        try:
-            return dataclasses.replace(config, on_lock=on_lock)
-        except (TypeError, ValueError):
-            pass
-    config.on_lock = on_lock
-    return config
+    """Return the config with ``on_lock`` overridden (when given); GimbalConfig is frozen."""
+    return config if on_lock is None else config.replace(on_lock=on_lock)
 
 
 def _connect(config, *, configure: bool = True):
@@ -588,49 +585,39 @@ def _want_json(args: argparse.Namespace) -> bool:
 
 # ---- status ---------------------------------------------------------------------------------
 
-_STATUS_FIELDS = (
-    # (key candidates, column title, formatter)
-    (("id", "servo_id"), "id", lambda v: f"{int(v)}"),
-    (("model",), "model", lambda v: f"{v}"),
-    (("position_deg",), "pos(deg)", lambda v: f"{float(v):.2f}"),
-    (("velocity_dps", "velocity_deg_s"), "vel(deg/s)", lambda v: f"{float(v):.1f}"),
-    (("temperature_c", "temperature_C", "temperature"), "temp(C)", lambda v: f"{float(v):.0f}"),
-    (("input_voltage_v", "voltage_v", "input_voltage"), "volt(V)", lambda v: f"{float(v):.1f}"),
-    (("torque", "torque_enabled", "torque_on"), "torque",
-     lambda v: ("on" if v else "off") if isinstance(v, (bool, int)) else str(v)),
-    (("hardware_errors", "hardware_error", "errors"), "hw errors",
-     lambda v: ",".join(v) if isinstance(v, (list, tuple)) and v else ("none" if not v else str(v))),
+def _fmt_hw(d: dict) -> str:
+    names = d.get("hardware_errors") or []
+    raw = int(d.get("hardware_error", 0) or 0)
+    if not names and not raw:
+        return "none"
+    return f"0x{raw:02X} " + ",".join(names) if raw else ",".join(names)
+
+
+# (title, formatter of one per-axis dict from Gimbal.status(), right-aligned?)
+_STATUS_COLUMNS: tuple[tuple[str, Callable[[dict], str], bool], ...] = (
+    ("axis", lambda d: str(d["axis"]), False),
+    ("id", lambda d: str(d["id"]), True),
+    ("model", lambda d: str(d["model"]), False),
+    ("pos(deg)", lambda d: f"{_z(d['position_deg']):.2f}", True),
+    ("vel(deg/s)", lambda d: f"{_z(d['velocity_dps']):.1f}", True),
+    ("temp(C)", lambda d: f"{d['temperature_c']:.0f}", True),
+    ("volt(V)", lambda d: f"{d['input_voltage_v']:.1f}", True),
+    ("torque", lambda d: "on" if d["torque"] else "off", False),
+    ("hw errors", _fmt_hw, False),
 )
-
-
-def _axis_status_value(d: dict, keys: tuple[str, ...]):
-    for k in keys:
-        if k in d:
-            return d[k]
-    # radians variants the controller may report instead of degrees
-    for k in keys:
-        if k.endswith("_deg") and k[:-4] + "_rad" in d:
-            return math.degrees(float(d[k[:-4] + "_rad"]))
-        if k.endswith("_dps") and k[:-4] + "_rad_s" in d:
-            return math.degrees(float(d[k[:-4] + "_rad_s"]))
-    return None
 
 
 def _status_dict(g) -> dict:
     import numpy as np
 
-    raw = g.status()
-    if isinstance(raw, dict):
-        axes = {name: dict(raw[name]) for name in AXES if name in raw}
-        axes.update({k: dict(v) for k, v in raw.items() if k not in axes and isinstance(v, dict)})
-    else:  # a list of per-axis dicts
-        axes = {d.get("axis", d.get("name", AXES[i] if i < 3 else str(i))): dict(d)
-                for i, d in enumerate(raw)}
+    raw = g.status()   # {"pan": {...}, "tilt": {...}, "roll": {...}}
+    axes = {name: dict(raw[name], axis=name) for name in AXES}
     joints = np.asarray(g.joints(), dtype=float)
     q = np.asarray(g.orientation(), dtype=float)
     margin = float(g.kinematics.lock_margin(joints))
     return {
-        "port": getattr(g.config, "port", None),
+        "port": g.config.port,
+        "port_description": getattr(getattr(g.bus, "opened", None), "description", None),
         "axes": axes,
         "joints_deg": {name: math.degrees(float(j)) for name, j in zip(AXES, joints)},
         "quaternion_wxyz": [float(v) for v in q],
@@ -645,18 +632,14 @@ def cmd_status(args: argparse.Namespace) -> int:
     if _want_json(args):
         _json_out(data)
         return EXIT_OK
-    _out(f"port {data['port']}")
-    header = ["axis"] + [title for _, title, _ in _STATUS_FIELDS]
-    rows = [header]
-    for name, d in data["axes"].items():
-        row = [name]
-        for keys, _, fmt in _STATUS_FIELDS:
-            v = _axis_status_value(d, keys)
-            row.append("-" if v is None else fmt(v))
-        rows.append(row)
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    _out(f"port {data['port_description'] or data['port']}")
+    rows = [[title for title, _, _ in _STATUS_COLUMNS]]
+    rows += [[fmt(d) for _, fmt, _ in _STATUS_COLUMNS] for d in data["axes"].values()]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(_STATUS_COLUMNS))]
+    right = [r for _, _, r in _STATUS_COLUMNS]
     for r in rows:
-        _out("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+        _out("  ".join(c.rjust(w) if rj else c.ljust(w)
+                       for c, w, rj in zip(r, widths, right)).rstrip())
     q = data["quaternion_wxyz"]
     j = data["joints_deg"]
     _out(f"orientation  quat (w,x,y,z) = {q[0]:.6f},{q[1]:.6f},{q[2]:.6f},{q[3]:.6f}")
@@ -696,9 +679,13 @@ def cmd_goto(args: argparse.Namespace) -> int:
         # Any GimbalLockWarning has been printed by now: before the move starts.
         if not _want_json(args):
             end = np.round(np.degrees(traj.joints[-1]), 2) + 0.0
+            stretched = ""
+            if args.duration is not None and traj.duration > args.duration + 1e-6:
+                stretched = (f" (requested {args.duration:g} s: stretched to respect the servo "
+                             "limits)")
             _err(f"moving to pan {end[0]:.2f} tilt {end[1]:.2f} roll {end[2]:.2f} deg "
-                 f"in {traj.duration:.2f} s (min lock margin "
-                 f"{_fmt_deg(traj.lock.min_margin_rad)} deg)")
+                 f"in {traj.duration:.2f} s{stretched}, min lock margin "
+                 f"{_fmt_deg(traj.lock.min_margin_rad)} deg")
         result = g.execute(traj)
         q = np.asarray(g.orientation(), dtype=float)
         joints = np.asarray(g.joints(), dtype=float)
@@ -923,31 +910,14 @@ class _Progress:
         self.interval_s = 0.1 if tty else 1.0
         self.calls = 0
 
-    def _t_from(self, args, kwargs) -> float | None:
-        for key in ("t_s", "t", "time_s", "time"):
-            if key in kwargs:
-                return float(kwargs[key])
-        if args:
-            a = args[0]
-            if isinstance(a, (int, float)):
-                return float(a)
-            for key in ("t_s", "t", "time_s", "time"):
-                if hasattr(a, key):
-                    return float(getattr(a, key))
-                if isinstance(a, dict) and key in a:
-                    return float(a[key])
-        return None
-
-    def __call__(self, *args, **kwargs) -> None:
+    def __call__(self, p) -> None:
+        """Called by ``Gimbal.execute`` once per cycle with a ``controller.PlaybackProgress``."""
         self.calls += 1
         if not self.enabled:
             return
-        t = self._t_from(args, kwargs)
-        if t is None:
-            return
-        p = args[0] if args else None
-        phase = getattr(p, "phase", "play")
-        err = getattr(p, "tracking_error_deg", None)
+        t = float(p.t_s)
+        phase = p.phase            # "premove", "play", "settle"
+        err = p.tracking_error_deg
         now = time.monotonic()
         if now - self._last_draw < self.interval_s and not (phase == "play" and t >= self.traj.duration):
             return
@@ -1105,7 +1075,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     times: list[float] = []
     quats: list = []
     interrupted = False
-    with _connect(config) as g:
+    # configure=False: nothing but Torque Enable is written, and close() leaves torque off.
+    with _connect(config, configure=False) as g:
         g.torque(False)
         clock = g.clock
         _err("teach mode: torque is off; move the gimbal by hand"
@@ -1205,7 +1176,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if not args.print_only and source is None:
         raise ConfigError("no configuration file to write (built-in defaults in use); pass "
                           "--config PATH, or use --print to see the lines to paste")
-    with _connect(config) as g:
+    with _connect(config, configure=False) as g:
         g.torque(False)
         if not args.yes:
             _err("torque is off. Set the gimbal level and facing forward, then press Enter "
@@ -1325,9 +1296,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_torque(args: argparse.Namespace) -> int:
     config = _load_config(args)
-    with _connect(config) as g:
+    # configure=False: only Torque Enable (and, for "on", goal = present position) is written, and
+    # closing leaves torque as set (a configured connection would hold/release per on_exit).
+    with _connect(config, configure=False) as g:
         g.torque(args.state == "on")
-    _out(f"torque {args.state} on {', '.join(AXES)}")
+    _out(f"torque {args.state}: {', '.join(AXES)}")
     return EXIT_OK
 
 

@@ -580,7 +580,7 @@ def test_torque_subprocess():
     for state in ("on", "off"):
         r = run_cli("--port", VPORT, "torque", state)
         assert r.returncode == 0, r.stderr
-        assert f"torque {state}" in r.stdout
+        assert f"torque {state}: pan, tilt, roll" in r.stdout
 
 
 def test_reboot_subprocess_and_unknown_axis():
