@@ -738,3 +738,74 @@ def test_sim_subprocess_status_over_pty(tmp_path):
             out, err = proc.communicate()
     assert proc.returncode == 0, err
     assert b"stopped" in err and b"Traceback" not in err
+
+
+# ---------------------------------------------------------------------------------------------
+# Smaller behaviours: environment, option placement, warnings, calibrate edge cases
+# ---------------------------------------------------------------------------------------------
+
+def test_port_from_environment_and_options_after_subcommand(monkeypatch, capsys):
+    monkeypatch.setenv("GIMBALCTL_PORT", VPORT)
+    assert cli.main(["status", "--json"]) == 0
+    import json
+
+    assert json.loads(capsys.readouterr().out)["port"] == VPORT
+    # the explicit flag wins over the environment, and may follow the subcommand
+    assert cli.main(["status", "--port", "sim://?clock=sundial"]) == 4
+
+
+def test_non_unit_waypoint_warning_shown_once(tmp_path, capsys):
+    p = tmp_path / "norm.toml"
+    p.write_text("[[waypoint]]\nquat = [2, 0, 0, 0]\nt = 0\n[[waypoint]]\n"
+                 "euler_deg = [30, 0, 0]\nduration = 1\n")
+    assert cli.main(["plan", str(p)]) == 0
+    err = capsys.readouterr().err
+    lines = [l for l in err.splitlines() if l.startswith("warning:")]
+    assert len(lines) == 1 and "waypoint 1" in lines[0], err
+
+
+def test_calibrate_interactive_prompt(monkeypatch, capsys):
+    import io
+
+    monkeypatch.setattr(sys, "stdin", io.StringIO("\n"))
+    assert cli.main(["--port", VPORT, "calibrate", "--print"]) == 0
+    cap = capsys.readouterr()
+    assert "level and facing forward" in cap.err and "press Enter" in cap.err
+    assert cap.out.count("zero_deg = ") == 3
+
+
+def test_calibrate_refuses_zeros_that_break_the_limits(tmp_path, monkeypatch, capsys):
+    """Tilt found at 100 deg: with +-120 deg limits the servo range leaves one turn; file unchanged."""
+    import numpy as np
+
+    from gimbalctl.controller import Gimbal
+
+    monkeypatch.setattr(Gimbal, "joints", lambda self: np.radians([0.0, 100.0, 0.0]))
+    cfg = tmp_path / "gimbal.toml"
+    text = (REPO / "config" / "gimbal.toml").read_text()
+    cfg.write_text(text)
+    assert cli.main(["--config", str(cfg), "--port", VPORT, "calibrate", "--yes"]) == 3
+    err = capsys.readouterr().err
+    assert "not changed" in err and "axes.tilt" in err
+    assert cfg.read_text() == text
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_calibrate_writes_config_in_process(tmp_path, monkeypatch, capsys):
+    import numpy as np
+
+    from gimbalctl.controller import Gimbal
+
+    monkeypatch.setattr(Gimbal, "joints", lambda self: np.radians([12.5, -4.0, 2.25]))
+    cfg = tmp_path / "gimbal.toml"
+    cfg.write_text((REPO / "config" / "gimbal.toml").read_text())
+    assert cli.main(["--config", str(cfg), "--port", VPORT, "calibrate", "--yes"]) == 0
+    from gimbalctl.config import load_config
+
+    c = load_config(cfg)
+    assert [c.axes[a].zero_deg for a in ("pan", "tilt", "roll")] == [12.5, -4.0, 2.25]
+
+
+def test_sim_missing_bus_file_exit_3(tmp_path, capsys):
+    assert cli.main(["sim", "--bus", str(tmp_path / "none.toml")]) == 3
+    assert "none.toml" in capsys.readouterr().err
