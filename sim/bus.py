@@ -11,8 +11,9 @@ servos answer.  Dispatch follows the e-manual:
 * Sync/Bulk Read replies are one status packet per servo, in parameter order; a listed ID
   that is absent is skipped and the later servos still answer (an assumption: undocumented).
 * Fast Sync/Bulk Read: one combined unstuffed packet from ID 0xFE (running CRCs).
-* A status packet leaves with the ID and baud the servo had when the instruction arrived
-  (an ID or Baud Rate write takes effect after the reply).
+* A status packet leaves with the ID, baud and Status Return Level the servo had when the
+  instruction arrived (an ID, Baud Rate or SRL write takes effect after the reply; the
+  e-manual does not say, see protocol2.md 2.14).
 * Commands through a Secondary ID are executed without reply and never reach the EEPROM.
 * A packet with a bad CRC is never executed; a unicast one to a servo with SRL 2 gets a
   CRC Error (0x03) status.  Status packets (0x55) from other devices are ignored.
@@ -258,10 +259,11 @@ class SimulatedBus:
 
         for s, via_shadow in [(s, False) for s in targets] + [(s, True) for s in shadows]:
             sid = s.id
+            srl = s.srl  # like ID and baud, a new Status Return Level applies after the reply
             quiet = via_shadow
 
-            def answer(err, params=b"", level=2, s=s, sid=sid, quiet=quiet):
-                if not bcast and not quiet and s.srl >= level:
+            def answer(err, params=b"", level=2, s=s, sid=sid, srl=srl, quiet=quiet):
+                if not bcast and not quiet and srl >= level:
                     out.append((s, build_status(sid, s.error_byte(err), params)))
 
             if inst == INST_READ:
