@@ -531,9 +531,11 @@ class GimbalKinematics:
     def nearest_reachable(self, q):
         """(joints (3,), distance_rad) of the reachable orientation nearest the rotation ``q``.
 
-        ``q`` is one scalar-first ``(w, x, y, z)`` quaternion. Local search (projected Gauss-Newton on
-        the joint box) from both branches clamped into the limits; returns the best found (an upper
-        bound on the true distance, exact when the target is reachable).
+        ``q`` is one scalar-first ``(w, x, y, z)`` quaternion. A projected Gauss-Newton search on the
+        joint box (world-frame rotation-vector error, the Jacobian of gimbal-math.md section 5, active
+        joint limits frozen, backtracking), started from both branches and their neighbouring turn
+        copies clamped into the limits, all starts at once. Returns the best found: an upper bound on
+        the true distance, 0 (to rounding) when the target is reachable.
         """
         u = validate_quat(q, "q").reshape(4)
         u = u / np.linalg.norm(u)
@@ -541,63 +543,92 @@ class GimbalKinematics:
         bases = [np.array([pan[0], tilt[0], roll[0]]),
                  np.array([pan[0] + np.pi, np.pi - tilt[0], roll[0] + np.pi])]
         lo, hi = self.lower_rad, self.upper_rad
-        mid = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
-                       np.where(np.isfinite(lo), lo, np.where(np.isfinite(hi), hi, 0.0)))
-        best_j, best_d = None, math.inf
+        mid = np.array([
+            0.5 * (a + b) if (fa and fb) else (a if fa else (b if fb else 0.0))
+            for a, b, fa, fb in zip(self._lo, self._hi, self._lo_finite, self._hi_finite)
+        ])
+        starts = []
         for b in bases:
-            start = np.array([
-                b[i] + _TWO_PI * np.round((mid[i] - b[i]) / _TWO_PI) for i in range(3)
-            ])
-            starts = [np.clip(start, lo, hi)]
-            # also the clamp of the neighbouring turn copies of each joint
+            start = b + _TWO_PI * np.round((mid - b) / _TWO_PI)
+            starts.append(start)
             for i in range(3):
                 for dk in (-1.0, 1.0):
                     s2 = start.copy()
                     s2[i] += dk * _TWO_PI
-                    starts.append(np.clip(s2, lo, hi))
-            for s0 in starts:
-                j, d = self._refine(u, s0)
-                if d < best_d:
-                    best_j, best_d = j, d
-        return best_j, best_d
-
-    def _refine(self, u, j0, iters: int = 40):
-        lo, hi = self.lower_rad, self.upper_rad
-        j = j0.copy()
-        d = float(quat_angle(self.forward(j), u))
-        eps = 1e-7
-        for _ in range(iters):
-            if d < 1e-12:
+                    starts.append(s2)
+        j = np.clip(np.array(starts), lo, hi)
+        d = self._angle_to(j, u)
+        eye = 1e-12 * np.eye(3)
+        for _ in range(60):
+            if d.min() < 1e-13:
                 break
-            # residual: rotation vector of target relative to current (body frame), via small-step Jacobian
-            r0 = self._rotvec_err(j, u)
-            jac = np.empty((3, 3))
-            for k in range(3):
-                dj = j.copy()
-                dj[k] += eps
-                jac[:, k] = (self._rotvec_err(dj, u) - r0) / eps
-            step, *_ = np.linalg.lstsq(jac, -r0, rcond=1e-9)
-            improved = False
-            for scale in (1.0, 0.5, 0.25, 0.1):
+            e = self._world_error(j, u)                       # (S, 3)
+            jac = self._jacobian(j)                            # (S, 3, 3)
+            step = self._gn_step(jac, e, eye)
+            # freeze joints at a limit whose step points outwards, and re-solve for the others
+            active = ((j <= lo) & (step < 0)) | ((j >= hi) & (step > 0))
+            if active.any():
+                jac = np.where(active[:, None, :], 0.0, jac)
+                step = np.where(active, 0.0, self._gn_step(jac, e, eye))
+            new_j, new_d = j, d
+            improved = np.zeros(len(j), dtype=bool)
+            for scale in (1.0, 0.5, 0.25, 0.1, 0.03):
                 cand = np.clip(j + scale * step, lo, hi)
-                dc = float(quat_angle(self.forward(cand), u))
-                if dc < d - 1e-15:
-                    j, d, improved = cand, dc, True
-                    break
-            if not improved:
+                dc = self._angle_to(cand, u)
+                better = (dc < new_d - 1e-15) & ~improved
+                if better.any():
+                    new_j = np.where(better[:, None], cand, new_j)
+                    new_d = np.where(better, dc, new_d)
+                    improved |= better
+            if not improved.any():
                 break
-        return j, d
+            gain = float(np.max(d - new_d))
+            j, d = new_j, new_d
+            if gain < 1e-12:  # every start has converged (or stalled)
+                break
+        i = int(np.argmin(d))
+        return j[i].copy(), float(d[i])
 
-    def _rotvec_err(self, j, u):
-        from gimbalctl.rotation import quat_conjugate, quat_multiply
-        e = quat_multiply(quat_conjugate(self.forward(j)), u)
-        if e[0] < 0:
-            e = -e
-        vn = np.linalg.norm(e[1:])
-        if vn < 1e-300:
-            return np.zeros(3)
-        ang = 2.0 * math.atan2(vn, e[0])
-        return e[1:] / vn * ang
+    def _angle_to(self, joints, u):
+        return quat_angle(self.forward(joints), u)
+
+    def _world_error(self, joints, u):
+        """Rotation vectors e (world frame) with target = exp(e) * R(joints)."""
+        f = self.forward(joints)
+        fw, fx, fy, fz = f[:, 0], -f[:, 1], -f[:, 2], -f[:, 3]  # conjugate
+        uw, ux, uy, uz = u
+        w = uw * fw - ux * fx - uy * fy - uz * fz
+        x = uw * fx + ux * fw + uy * fz - uz * fy
+        y = uw * fy - ux * fz + uy * fw + uz * fx
+        z = uw * fz + ux * fy - uy * fx + uz * fw
+        v = np.stack((x, y, z), axis=-1)
+        sgn = np.where(w < 0, -1.0, 1.0)
+        v *= sgn[:, None]
+        vn = np.linalg.norm(v, axis=-1)
+        ang = 2.0 * np.arctan2(vn, np.abs(w))
+        scale = np.where(vn > 0, ang / np.where(vn > 0, vn, 1.0), 2.0)
+        return v * scale[:, None]
+
+    @staticmethod
+    def _jacobian(joints):
+        """World-frame joint axes as columns (gimbal-math.md section 5), (S, 3, 3)."""
+        p, t = joints[:, 0], joints[:, 1]
+        sp, cp, st, ct = np.sin(p), np.cos(p), np.sin(t), np.cos(t)
+        jac = np.zeros((len(joints), 3, 3))
+        jac[:, 2, 0] = 1.0
+        jac[:, 0, 1] = -sp
+        jac[:, 1, 1] = cp
+        jac[:, 0, 2] = cp * ct
+        jac[:, 1, 2] = sp * ct
+        jac[:, 2, 2] = -st
+        return jac
+
+    @staticmethod
+    def _gn_step(jac, e, eye):
+        jt = np.swapaxes(jac, 1, 2)
+        a = jt @ jac + eye
+        g = (jt @ e[:, :, None])
+        return np.linalg.solve(a, g)[:, :, 0]
 
     def _raise_unreachable(self, u, index):
         joints, dist = self.nearest_reachable(u)

@@ -422,3 +422,57 @@ def test_property_solution_is_nearest_candidate(pan, tilt, roll, npan, ntilt, nr
         cands = cands[kin.within_limits(cands)]
         best = float(np.min(np.sum((cands - near) ** 2, axis=1)))
         assert float(np.sum((out - near) ** 2)) <= best + 1e-9
+
+
+limit_pair = st.one_of(
+    st.just((-INF, INF)),
+    st.tuples(st.floats(-8.0, 0.0), st.floats(0.0, 8.0)),
+    st.tuples(st.floats(-8.0, 0.0), st.just(INF)),
+)
+
+
+@settings(deadline=None, max_examples=50, derandomize=True)
+@given(limit_pair, limit_pair, limit_pair, st.integers(0, 2**31 - 1), st.booleans(), st.floats(0.01, 0.5))
+def test_property_batch_equals_sequential_with_random_limits(lp, lt, lr, seed, smooth, step):
+    """The vectorised path solver makes the same choices (or raises at the same sample) as solving
+    one sample at a time near the previous answer, for arbitrary limits."""
+    kin = GimbalKinematics(lower_rad=(lp[0], lt[0], lr[0]), upper_rad=(lp[1], lt[1], lr[1]))
+    rng = np.random.default_rng(seed)
+    n = 80
+    if smooth:
+        # a random walk in orientation with random step sizes
+        axes = rng.normal(size=(n, 3))
+        steps = rt.quat_from_axis_angle(axes, rng.uniform(0, step, n))
+        q = [np.array([1.0, 0, 0, 0])]
+        for s in steps[1:]:
+            q.append(rt.quat_multiply(s, q[-1]))
+        q = np.array(q)
+    else:
+        q = R.random(n, random_state=seed).as_quat(scalar_first=True)
+    near = np.clip(np.zeros(3), kin.lower_rad, kin.upper_rad)
+    seq, err_seq = [], None
+    ref = near
+    for i, qq in enumerate(q):
+        try:
+            ref = kin.inverse(qq, near=ref)
+        except UnreachableError as exc:
+            err_seq = i
+            break
+        seq.append(ref)
+    try:
+        batch = kin.inverse(q, near=near)
+    except UnreachableError as exc:
+        assert exc.index == err_seq
+        return
+    assert err_seq is None
+    np.testing.assert_allclose(batch, np.array(seq), atol=1e-9)
+    assert kin.within_limits(batch).all()
+    assert rot_err(kin.forward(batch), q) < 1e-9
+
+
+def test_huge_and_tiny_quaternion_components(kin):
+    j = np.array([0.3, -0.2, 0.1])
+    q = kin.forward(j)
+    np.testing.assert_allclose(kin.inverse(q * 1e300), j, atol=1e-14)
+    np.testing.assert_allclose(kin.inverse(np.stack([q, q]) * 1e300), [j, j], atol=1e-14)
+    np.testing.assert_allclose(kin.inverse(q * 1e-150), j, atol=1e-14)
