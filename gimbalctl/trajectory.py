@@ -850,6 +850,9 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
         if not np.all(np.isfinite(qi)) or nrm < 1e-9:
             raise ValueError(f"waypoint {i} ({w.label!r}): quat = {qi.tolist()} is not a rotation")
         Q[i] = qi / nrm
+    nz = Q[0][np.flatnonzero(np.abs(Q[0]) > 1e-15)[0]]
+    if Q[0, 0] < 0 or (Q[0, 0] == 0 and nz < 0):   # canonical first sign: q and -q plan bit-identically
+        Q[0] = -Q[0]
     for i in range(1, len(Q)):                # q and -q: the same target, the short arc
         if np.dot(Q[i - 1], Q[i]) < 0:
             Q[i] = -Q[i]

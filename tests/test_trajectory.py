@@ -1,0 +1,324 @@
+"""Tests of gimbalctl.trajectory: limits on every output sample, time optimality against the analytic
+answer, exact path following, continuity (q == -q, 170 -> -170), requested times, joint moves.
+
+Quaternions scalar-first (w, x, y, z); joints [pan, tilt, roll] rad.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gimbalctl.errors import GimbalLockWarning
+from gimbalctl.kinematics import GimbalKinematics
+from gimbalctl.trajectory import (SegmentReport, Trajectory, Waypoint, plan, plan_joint_move, plan_move,
+                                  topp)
+from gimbalctl.trajfile import chain_quat_from_euler_rad
+
+KIN = GimbalKinematics()                     # pan multi-turn, tilt and roll in [-pi, pi]
+# for random paths: roll multi-turn too, so no path ever needs an IK jump at a roll limit
+KIN_FREE = GimbalKinematics(lower_rad=(-math.inf, -math.pi, -math.inf), upper_rad=(math.inf, math.pi, math.inf))
+V = np.radians([240.0, 240.0, 240.0])        # the default gimbal: 4.19 rad/s
+A = np.array([10.0, 10.0, 10.0])
+RTOL = 1e-5                                  # the planner guarantees 1e-6 (LIMIT_RTOL); a margin for rounding
+
+
+def E(pan_deg, tilt_deg, roll_deg):
+    return chain_quat_from_euler_rad(*np.radians([pan_deg, tilt_deg, roll_deg]))
+
+
+def quiet_plan(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GimbalLockWarning)
+        return plan(*args, **kwargs)
+
+
+def assert_within_limits(tr: Trajectory, vmax, amax):
+    v = np.abs(tr.joint_velocities).max(axis=0)
+    a = np.abs(tr.joint_accelerations).max(axis=0)
+    assert np.all(v <= vmax * (1 + RTOL)), f"velocity peaks {v} exceed {vmax}"
+    assert np.all(a <= amax * (1 + RTOL)), f"acceleration peaks {a} exceed {amax}"
+
+
+def assert_consistent(tr: Trajectory, vmax, amax):
+    """Output joints, velocities and accelerations agree with each other (finite differences)."""
+    t = tr.times
+    if len(t) == 1:                         # a zero-length plan (no motion): one sample at rest
+        assert tr.duration == 0.0 and np.allclose(tr.joint_velocities, 0)
+        return
+    assert np.all(np.diff(t) > 0)
+    dt = np.diff(t)
+    assert np.allclose(dt, dt[0], rtol=1e-9), "uniform grid"
+    # positions: trapezoid rule of the velocities; the error bound is amax dt^2 per step (loose)
+    pos_from_vel = np.cumsum(0.5 * (tr.joint_velocities[1:] + tr.joint_velocities[:-1]) * dt[:, None], axis=0)
+    err = np.abs(tr.joints[1:] - tr.joints[0] - pos_from_vel).max()
+    assert err <= amax.max() * dt[0] ** 2 * len(dt) + 1e-9
+    # velocities: the mean acceleration of each step is bounded by amax
+    dv = np.abs(np.diff(tr.joint_velocities, axis=0)) / dt[:, None]
+    assert np.all(dv <= amax * (1 + 1e-3) + 1e-9)
+
+
+def assert_at_rest_at_ends(tr: Trajectory):
+    assert np.allclose(tr.joint_velocities[0], 0) and np.allclose(tr.joint_velocities[-1], 0)
+
+
+def arc_distance_rad(quats, q0, q1, n=20001):
+    """Largest distance of each of `quats` from the short slerp arc q0 -> q1 (rad)."""
+    if np.dot(q0, q1) < 0:
+        q1 = -q1
+    th = math.acos(min(1.0, abs(float(np.dot(q0, q1)))))
+    h = np.linspace(0, 1, n)[:, None]
+    arc = (np.sin((1 - h) * th) * q0 + np.sin(h * th) * q1) / math.sin(th)
+    d = np.abs(quats @ arc.T).max(axis=1)
+    return 2 * np.arccos(np.clip(d, 0, 1))
+
+
+# ------------------------------------------------------------------------ time optimality, 1 joint
+def trapezoid_time(d, v, a):
+    return d / v + v / a if d >= v * v / a else 2 * math.sqrt(d / a)
+
+
+@pytest.mark.parametrize("axis, deg, vmax, amax", [
+    (0, 90.0, V, A),                                    # triangle: v^2/a = 1.75 rad > 1.57 rad
+    (0, 200.0, V, A),                                   # trapezoid
+    (0, 5.0, V, A),
+    (1, 60.0, np.array([3.0, 1.0, 2.0]), np.array([8.0, 4.0, 6.0])),   # tilt alone, trapezoid
+    (2, 120.0, np.array([3.0, 1.0, 2.0]), np.array([8.0, 4.0, 6.0])),  # roll alone
+])
+def test_single_joint_move_is_time_optimal(axis, deg, vmax, amax):
+    # a rotation about one joint axis from the zero pose moves only that joint
+    j1 = np.zeros(3)
+    j1[axis] = math.radians(deg)
+    if deg >= 180:                                      # > 180 deg needs a waypoint (short arc)
+        mid = j1 / 2
+        wps = [Waypoint(KIN.forward(np.zeros(3))), Waypoint(KIN.forward(mid)), Waypoint(KIN.forward(j1))]
+        tr = plan(wps, KIN, vmax, amax, interpolation="smooth")
+    else:
+        tr = plan([Waypoint(KIN.forward(np.zeros(3))), Waypoint(KIN.forward(j1))], KIN, vmax, amax)
+    expect = trapezoid_time(math.radians(deg), vmax[axis], amax[axis])
+    # the discretised optimum can only be slower; its switch point is off by < one path interval
+    assert expect * (1 - 1e-6) <= tr.duration <= expect * 1.002
+    assert np.allclose(tr.joints[-1], j1, atol=1e-9)
+    others = [i for i in range(3) if i != axis]
+    assert np.abs(tr.joints[:, others]).max() < 1e-9
+    assert_within_limits(tr, vmax, amax)
+    assert_at_rest_at_ends(tr)
+
+
+def test_topp_straight_line_exact():
+    s = np.linspace(0.0, 1.0, 201)
+    q = np.outer(s, [2.0, 0.0, 0.0])
+    m = np.tile([2.0, 0.0, 0.0], (200, 1))
+    tp = topp(s, q, m, m, [3.0, 1.0, 1.0], [10.0, 1.0, 1.0])
+    assert tp.duration == pytest.approx(trapezoid_time(2.0, 3.0, 10.0), rel=1e-9)
+    assert tp.x[0] == 0 and tp.x[-1] == 0
+
+
+def test_topp_rejects_non_increasing_s():
+    s = np.array([0.0, 1.0, 1.0])
+    q = np.zeros((3, 3))
+    m = np.ones((2, 3))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        topp(s, q, m, m, np.ones(3), np.ones(3))
+
+
+# ------------------------------------------------------------------------ limits, property test
+euler = st.tuples(st.floats(-180, 180), st.floats(-80, 80), st.floats(-90, 90))
+
+
+@settings(deadline=None, max_examples=30, derandomize=True, print_blob=True, suppress_health_check=[HealthCheck.too_slow])
+@given(points=st.lists(euler, min_size=2, max_size=4),
+       interpolation=st.sampled_from(["slerp", "smooth"]),
+       vmax=st.tuples(*[st.floats(0.5, 6.0)] * 3), amax=st.tuples(*[st.floats(1.0, 30.0)] * 3))
+def test_every_output_sample_within_limits(points, interpolation, vmax, amax):
+    vmax, amax = np.array(vmax), np.array(amax)
+    wps = [Waypoint(E(*p)) for p in points]
+    tr = quiet_plan(wps, KIN_FREE, vmax, amax, interpolation=interpolation)
+    assert_within_limits(tr, vmax, amax)
+    assert_at_rest_at_ends(tr)
+    assert_consistent(tr, vmax, amax)
+    assert not tr.lock.notes                 # no IK jump was needed: the path is followed exactly
+    # every waypoint is reached at its reported time
+    for w, t in zip(wps, tr.waypoint_times):
+        q = KIN.forward(tr.sample(t))
+        assert abs(abs(float(np.dot(q, w.quat))) - 1) < 1e-9
+    assert np.all(np.diff(tr.waypoint_times) >= 0)
+
+
+def test_slerp_path_is_followed_exactly():
+    q0, q1 = E(-60, 30, 10), E(100, 70, -20)           # the gimbal-math.md section 10.3 example
+    tr = plan([Waypoint(q0), Waypoint(q1)], KIN, [3.0, 3.0, 3.0], [10.0, 10.0, 10.0])
+    assert arc_distance_rad(tr.quats, q0, q1).max() < math.radians(0.01)
+    # TOPP-RA gives 1.466 s on this path and these limits (gimbal-math.md 10.3)
+    assert tr.duration == pytest.approx(1.466, abs=0.03)
+
+
+def test_smooth_does_not_stop_at_interior_waypoints_and_slerp_does():
+    wps = [Waypoint(E(0, 0, 0)), Waypoint(E(60, 20, 0)), Waypoint(E(120, 0, 0))]
+    sl = plan(wps, KIN, V, A, interpolation="slerp")
+    sm = plan(wps, KIN, V, A, interpolation="smooth")
+    speed_sl = np.linalg.norm(sl.sample_velocity(sl.waypoint_times[1]))
+    speed_sm = np.linalg.norm(sm.sample_velocity(sm.waypoint_times[1]))
+    assert speed_sl < 1e-2                    # at rest (to the output grid's interpolation)
+    assert speed_sm > 1.0
+    assert sm.duration < sl.duration
+    assert_within_limits(sm, V, A)
+
+
+# ------------------------------------------------------------------------------------ continuity
+def test_pan_170_to_minus_170_moves_20_degrees():
+    start = np.radians([170.0, 0.0, 0.0])
+    tr = plan_move(start, E(-170, 0, 0), KIN, V, A)
+    assert np.degrees(tr.joints[-1, 0]) == pytest.approx(190.0, abs=1e-9)
+    travel = np.degrees(tr.joints[:, 0].max() - tr.joints[:, 0].min())
+    assert travel == pytest.approx(20.0, abs=1e-9)
+    assert tr.duration == pytest.approx(trapezoid_time(math.radians(20), V[0], A[0]), rel=2e-3)
+
+
+def test_q_and_minus_q_give_the_same_plan():
+    wps = [Waypoint(E(10, 20, 30)), Waypoint(E(-80, 40, -10)), Waypoint(E(120, -30, 5))]
+    neg = [Waypoint(-w.quat) if i % 2 else Waypoint(w.quat) for i, w in enumerate(wps)]
+    neg[0] = Waypoint(-wps[0].quat)
+    for interp in ("slerp", "smooth"):
+        a = plan(wps, KIN, V, A, interpolation=interp)
+        b = plan(neg, KIN, V, A, interpolation=interp)
+        assert np.array_equal(a.times, b.times)
+        assert np.allclose(a.joints, b.joints, atol=1e-12)
+        assert np.allclose(a.joint_velocities, b.joint_velocities, atol=1e-9)
+    start = np.radians([5.0, 10.0, 0.0])
+    q = E(60, -20, 15)
+    m1 = plan_move(start, q, KIN, V, A)
+    m2 = plan_move(start, -q, KIN, V, A)
+    assert np.allclose(m1.joints, m2.joints, atol=1e-12) and m1.duration == m2.duration
+
+
+def test_start_joints_select_the_turn():
+    start = np.radians([720.0, 0.0, 0.0])
+    tr = plan_move(start, E(30, 0, 0), KIN, V, A)
+    assert np.allclose(np.degrees(tr.joints[[0, -1], 0]), [720.0, 750.0])
+
+
+def test_pan_sweep_beyond_180_with_waypoints():
+    wps = [Waypoint(E(p, 15, 0)) for p in (-120, -40, 40, 120)]
+    tr = plan(wps, KIN, V, A, interpolation="smooth")
+    assert np.degrees(tr.joints[-1, 0] - tr.joints[0, 0]) == pytest.approx(240.0, abs=1e-6)
+    assert np.all(np.diff(tr.joints[:, 0]) >= -1e-12)          # monotonic sweep
+
+
+# -------------------------------------------------------------------------------- requested times
+def test_requested_duration_honoured_when_feasible():
+    wps = [Waypoint(E(0, 0, 0)), Waypoint(E(40, 10, 0), duration=2.0), Waypoint(E(80, 0, 0), t=3.5)]
+    for interp in ("slerp", "smooth"):
+        tr = plan(wps, KIN, V, A, interpolation=interp)
+        assert [s.requested_s for s in tr.segments] == [2.0, 1.5]
+        assert [s.stretched for s in tr.segments] == [False, False]
+        assert tr.segments[0].planned_s == pytest.approx(2.0, abs=1e-4)
+        assert tr.segments[1].planned_s == pytest.approx(1.5, abs=1e-4)
+        assert tr.waypoint_times[1:] == pytest.approx([2.0, 3.5], abs=2e-4)
+        assert tr.duration == pytest.approx(3.5, abs=2e-4)
+        assert_within_limits(tr, V, A)
+
+
+def test_infeasible_duration_is_stretched_and_reported():
+    wps = [Waypoint(E(0, 0, 0)), Waypoint(E(90, 0, 0), duration=0.2)]
+    tr = plan(wps, KIN, V, A)
+    seg = tr.segments[0]
+    assert isinstance(seg, SegmentReport)
+    assert seg.stretched and seg.requested_s == 0.2
+    assert seg.planned_s == pytest.approx(trapezoid_time(math.pi / 2, V[0], A[0]), rel=2e-3)
+    assert seg.min_feasible_s == pytest.approx(seg.planned_s)
+    tm = plan_move(np.zeros(3), E(90, 0, 0), KIN, V, A, duration=0.2)
+    assert tm.segments[0].stretched
+
+
+def test_repeated_waypoint_with_duration_is_a_hold():
+    wps = [Waypoint(E(0, 0, 0)), Waypoint(E(30, 0, 0)), Waypoint(E(30, 0, 0), duration=1.0),
+           Waypoint(E(0, 0, 0))]
+    tr = plan(wps, KIN, V, A)
+    t1, t2 = tr.waypoint_times[1:3]
+    assert t2 - t1 == pytest.approx(1.0)
+    inside = (tr.times > t1) & (tr.times < t2)
+    assert inside.sum() > 50
+    assert np.allclose(tr.joints[inside, 0], math.radians(30)) and np.allclose(tr.joint_velocities[inside], 0)
+    assert_within_limits(tr, V, A)
+
+
+# ------------------------------------------------------------------------------- output sampling
+def test_sample_interpolates_and_clamps():
+    tr = plan([Waypoint(E(0, 0, 0)), Waypoint(E(45, 20, 10))], KIN, V, A, sample_dt=0.005)
+    assert np.allclose(np.diff(tr.times), tr.times[1], rtol=1e-9) and tr.times[1] <= 0.005
+    for i in (0, 7, len(tr.times) // 2, len(tr.times) - 1):
+        assert np.allclose(tr.sample(tr.times[i]), tr.joints[i], atol=1e-12)
+    assert np.allclose(tr.sample(-1.0), tr.joints[0]) and np.allclose(tr.sample(1e9), tr.joints[-1])
+    t = 0.5 * (tr.times[10] + tr.times[11])
+    dt = tr.times[1]
+    # the cubic's midpoint differs from the chord's by at most amax dt^2 / 8
+    assert np.all(np.abs(tr.sample(t) - 0.5 * (tr.joints[10] + tr.joints[11])) <= A * dt * dt / 8 * 1.01)
+    q = tr.sample_quat(t)
+    assert abs(np.linalg.norm(q) - 1) < 1e-12
+    assert abs(abs(np.dot(q, KIN.forward(tr.sample(t)))) - 1) < 1e-8
+    assert tr.quats.shape == (len(tr.times), 4) and tr.joints.shape == (len(tr.times), 3)
+
+
+def test_single_waypoint_is_a_zero_length_plan():
+    tr = plan([Waypoint(E(20, 10, 0))], KIN, V, A, start_joints=np.radians([380.0, 0, 0]))
+    assert tr.duration == 0.0
+    assert np.allclose(np.degrees(tr.joints[0]), [380.0, 10.0, 0.0])
+
+
+# ----------------------------------------------------------------------------------- joint moves
+def test_plan_joint_move_synchronised_time_optimal():
+    q0 = np.radians([10.0, -20.0, 5.0])
+    q1 = np.radians([100.0, 10.0, -40.0])
+    vmax, amax = np.array([4.0, 1.0, 2.0]), np.array([10.0, 2.0, 5.0])
+    tr = plan_joint_move(q0, q1, vmax, amax)
+    d = np.abs(q1 - q0)
+    expect = max(trapezoid_time(d[i], vmax[i], amax[i]) for i in range(3))
+    assert tr.duration == pytest.approx(expect, rel=1e-12)
+    assert np.allclose(tr.joints[-1], q1) and np.allclose(tr.joints[0], q0)
+    lam = (tr.joints - q0) / (q1 - q0)                         # a straight line: every joint in step
+    assert np.allclose(lam, lam[:, :1], atol=1e-12)
+    assert_within_limits(tr, vmax, amax)
+    assert_at_rest_at_ends(tr)
+    assert_consistent(tr, vmax, amax)
+    # the joint with the longest single-axis time reaches its limit (synchronised, not all saturate)
+    assert np.abs(tr.joint_velocities[:, 1]).max() == pytest.approx(1.0, rel=1e-9) or \
+        np.abs(tr.joint_accelerations[:, 1]).max() == pytest.approx(2.0, rel=1e-9)
+
+
+def test_plan_joint_move_zero_distance_and_quats():
+    q = np.radians([1.0, 2.0, 3.0])
+    tr = plan_joint_move(q, q, V, A)
+    assert tr.duration == 0.0 and np.allclose(tr.sample(0.3), q)
+    tr2 = plan_joint_move(np.zeros(3), q, V, A, kinematics=KIN)
+    assert np.allclose(tr2.quats[-1], KIN.forward(q))
+
+
+# ------------------------------------------------------------------------------------ bad arguments
+@pytest.mark.parametrize("kwargs, pattern", [
+    (dict(interpolation="cubic"), "interpolation = 'cubic'"),
+    (dict(on_lock="ignore"), "on_lock = 'ignore'"),
+    (dict(sample_dt=0.0), "sample_dt = 0.0"),
+])
+def test_plan_bad_keywords(kwargs, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        plan([Waypoint(E(0, 0, 0)), Waypoint(E(1, 0, 0))], KIN, V, A, **kwargs)
+
+
+def test_plan_bad_limits_and_waypoints():
+    wps = [Waypoint(E(0, 0, 0)), Waypoint(E(1, 0, 0))]
+    with pytest.raises(ValueError, match=r"max_velocity = \[1.0, 0.0, 1.0\]"):
+        plan(wps, KIN, [1.0, 0.0, 1.0], A)
+    with pytest.raises(ValueError, match=r"max_accel = \[1.0, 1.0, inf\]"):
+        plan(wps, KIN, V, [1.0, 1.0, math.inf])
+    with pytest.raises(ValueError, match="shape"):
+        plan(wps, KIN, [1.0, 1.0], A)
+    with pytest.raises(ValueError, match="empty"):
+        plan([], KIN, V, A)
+    with pytest.raises(ValueError, match=r"waypoint 1 \('bad'\).*not a rotation"):
+        plan([wps[0], Waypoint(np.zeros(4), label="bad")], KIN, V, A)
