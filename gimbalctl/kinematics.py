@@ -217,10 +217,15 @@ class GimbalKinematics:
             e = min(n, s + _BLOCK)
             qq = q[s:e]
             w, x, y, z = qq[:, 0], qq[:, 1], qq[:, 2], qq[:, 3]
-            a = w - y
-            b = x + z
-            c = y + w
-            d = z - x
+            # canonical sign (w > 0, ties by x, y, z): q and -q then give bit-identical joints
+            sgn = np.where(w < 0, -1.0, 1.0)
+            zero_w = w == 0
+            if zero_w.any():
+                sgn = np.where(zero_w, _tie_sign(x, y, z), sgn)
+            a = (w - y) * sgn
+            b = (x + z) * sgn
+            c = (y + w) * sgn
+            d = (z - x) * sgn
             s1 = a * a
             s1 += b * b
             s2 = c * c
@@ -244,6 +249,8 @@ class GimbalKinematics:
     @staticmethod
     def _branch_a_scalar(w: float, x: float, y: float, z: float):
         """Scalar (math module) version of :meth:`_branch_a` for one quaternion."""
+        if w < 0 or (w == 0 and float(_tie_sign(x, y, z)) < 0):
+            w, x, y, z = -w, -x, -y, -z
         a = w - y
         b = x + z
         c = y + w
@@ -647,6 +654,12 @@ class GimbalKinematics:
         err.nearest_joints = np.asarray(joints, dtype=float)
         err.index = index
         raise err
+
+
+def _tie_sign(x, y, z):
+    """Sign making the first non-zero of (x, y, z) positive (for quaternions with w == 0)."""
+    x, y, z = np.asarray(x), np.asarray(y), np.asarray(z)
+    return np.where(x != 0, np.sign(x), np.where(y != 0, np.sign(y), np.where(z != 0, np.sign(z), 1.0)))
 
 
 def keyhole_half_angle_rad(rate_rad_s, max_velocity_rad_s, max_accel_rad_s2):

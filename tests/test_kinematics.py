@@ -476,3 +476,13 @@ def test_huge_and_tiny_quaternion_components(kin):
     np.testing.assert_allclose(kin.inverse(q * 1e300), j, atol=1e-14)
     np.testing.assert_allclose(kin.inverse(np.stack([q, q]) * 1e300), [j, j], atol=1e-14)
     np.testing.assert_allclose(kin.inverse(q * 1e-150), j, atol=1e-14)
+
+
+def test_q_and_minus_q_give_bit_identical_joints(kin, rots):
+    q = rots.as_quat(scalar_first=True)[:2000]
+    q[:5, 0] = 0.0  # include w == 0 ties
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    near = np.array([0.3, -0.2, 0.1])
+    np.testing.assert_array_equal(kin.inverse(q, near=near), kin.inverse(-q, near=near))
+    for qq in q[:50]:
+        np.testing.assert_array_equal(kin.inverse(qq, near=near), kin.inverse(-qq, near=near))
