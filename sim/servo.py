@@ -77,6 +77,8 @@ IN_POSITION_TICKS = 1
 INF = math.inf
 
 _S32 = struct.Struct("<i")
+_S32X2 = struct.Struct("<ii")
+_SHAPE_TYPE = {"rect": 1, "trap": 3, "tri": 2}
 _S16 = struct.Struct("<h")
 _U16 = struct.Struct("<H")
 
@@ -342,42 +344,46 @@ class VirtualServo:
         return vl if vl > 0 else self.spec.max_speed_units
 
     def _start_position_profile(self, t: float, goal: int) -> None:
-        p, v = self._eval(t)
+        segs = self._segs
+        i = len(segs) - 1
+        while i > 0 and segs[i][0] > t:
+            i -= 1
+        t0, p, v, a = segs[i]
+        dt = t - t0
+        if dt > 0:
+            p += v * dt + 0.5 * a * dt * dt
+            v += a * dt
         if self._stalled:
             self._hold(t, p)
             if abs(goal - p) > IN_POSITION_TICKS and self._stall_since is None:
                 self._stall_since = t
             return
-        pv = self._u32(A_PVEL)
-        pa = self._u32(A_PACC)
-        vl = self._vel_limit_units()
-        d = abs(goal - p)
+        mem = self.mem
+        pa, pv = _S32X2.unpack_from(mem, A_PACC)
+        vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
+        time_based = mem[A_DRIVE] & 0x04
+        ptype = None
         if pv == 0:
             vmax = vl * VEL_UNIT_TICKS_S
-            amax = pa * ACC_UNIT_TICKS_S2 if (pa and not self.mem[A_DRIVE] & 0x04) else INF
+            amax = pa * ACC_UNIT_TICKS_S2 if (pa and not time_based) else INF
             ptype = 0
-        elif self.mem[A_DRIVE] & 0x04:  # time-based: PV = total time, PA = accel time (ms)
-            t3 = pv / 1000.0
-            t1 = min(pa, pv // 2) / 1000.0
+        elif time_based:  # PV = total time, PA = acceleration time (ms)
+            d = abs(goal - p)
             if d == 0:
                 self._hold(t, p)
                 return
+            t3 = pv / 1000.0
+            t1 = min(pa, pv // 2) / 1000.0
             if t1 == 0:
                 vmax, amax = d / t3, INF
             else:
                 vmax = d / (t3 - t1)
                 amax = vmax / t1
-            ptype = None
         else:
-            vmax = min(pv, vl) * VEL_UNIT_TICKS_S
+            vmax = (pv if pv < vl else vl) * VEL_UNIT_TICKS_S
             amax = pa * ACC_UNIT_TICKS_S2 if pa else INF
-            ptype = None
-        segs, t_end, shape = plan_segments(t, p, v, goal, vmax, amax)
-        if ptype is None:
-            ptype = {"rect": 1, "trap": 3, "tri": 2}[shape]
-        self._segs = segs
-        self._prof_end = t_end
-        self._prof_type = ptype
+        self._segs, self._prof_end, shape = plan_segments(t, p, v, goal, vmax, amax)
+        self._prof_type = _SHAPE_TYPE[shape] if ptype is None else ptype
 
     def _start_velocity_profile(self, t: float) -> None:
         p, v = self._eval(t)

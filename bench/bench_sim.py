@@ -1,0 +1,197 @@
+"""Benchmark: one 3-servo Sync Write + Sync Read cycle through the real dynamixel-sdk.
+
+Three transports, measured in one run, interleaved in rounds so that machine load affects them
+alike:
+
+* ``canned``  - a PortHandler whose serial object replays pre-recorded reply bytes: the
+  SDK's own cost, the floor any simulator adds to;
+* ``inproc``  - sim.transport.SimPortHandler on a SimulatedBus (servos moving: new goals every
+  cycle, clock advanced 10 ms per cycle);
+* ``pty``     - the stock PortHandler on the pty of ``python -m sim`` running in a separate
+  process (wall clock, servos moving).
+
+Each cycle: GroupSyncWrite(Goal Position, 4 bytes, ids 1-3).txPacket() then
+GroupSyncRead(Present Position, 4 bytes, ids 1-3).txRxPacket().  Prints median and p99 in
+microseconds and the ratios to the canned floor.  Targets: inproc <= 1.5x canned median;
+pty median <= 300 us.
+
+    /tmp/venv/bin/python bench/bench_sim.py [--cycles N] [--rounds R]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from sim import SimClock, SimulatedBus  # noqa: E402
+from sim.transport import SimPortHandler  # noqa: E402
+
+IDS = (1, 2, 3)
+PH = PacketHandler(2.0)
+
+
+class _CannedSerial:
+    """Replays the recorded reply bytes of the sync read; nothing for the sync write."""
+
+    def __init__(self, reply: bytes) -> None:
+        self._reply = reply
+        self._rx = b""
+
+    def write(self, data) -> int:
+        # the sync read instruction is the only request that gets an answer
+        self._rx = self._reply if data[7] == 0x82 else b""
+        return len(data)
+
+    def read(self, n: int) -> bytes:
+        r = self._rx[:n]
+        self._rx = self._rx[n:]
+        return r
+
+    def reset_input_buffer(self) -> None:
+        self._rx = b""
+
+    def close(self) -> None:
+        pass
+
+    in_waiting = 0
+
+
+class CannedPort(PortHandler):
+    def __init__(self, reply: bytes) -> None:
+        super().__init__("canned://")
+        self._reply = reply
+
+    def setupPort(self, cflag_baud):  # noqa: N802
+        self.ser = _CannedSerial(self._reply)
+        self.is_open = True
+        self.tx_time_per_byte = (1000.0 / self.baudrate) * 10.0
+        return True
+
+
+class Cycle:
+    """The Sync Write + Sync Read pair on one port, with goals that change every cycle."""
+
+    def __init__(self, port, on_cycle=None) -> None:
+        self.sw = GroupSyncWrite(port, PH, 116, 4)
+        self.sr = GroupSyncRead(port, PH, 132, 4)
+        for i in IDS:
+            self.sw.addParam(i, [0, 8, 0, 0])
+            self.sr.addParam(i)
+        self.k = 0
+        self.on_cycle = on_cycle
+
+    def run(self, n: int) -> list[float]:
+        sw, sr = self.sw, self.sr
+        out = []
+        perf = time.perf_counter_ns
+        for _ in range(n):
+            self.k += 1
+            for j, i in enumerate(IDS):
+                g = 2048 + int(600 * math.sin(0.02 * self.k + j))
+                sw.changeParam(i, [g & 0xFF, (g >> 8) & 0xFF, 0, 0])
+            if self.on_cycle:
+                self.on_cycle()
+            t0 = perf()
+            r1 = sw.txPacket()
+            r2 = sr.txRxPacket()
+            out.append((perf() - t0) / 1000.0)
+            if r1 != COMM_SUCCESS or r2 != COMM_SUCCESS:
+                raise RuntimeError(f"cycle failed: sync write {r1}, sync read {r2}")
+        return out
+
+
+def _torque_on(port) -> None:
+    for i in IDS:
+        res, err = PH.write1ByteTxRx(port, i, 64, 1)
+        if res != COMM_SUCCESS or err:
+            raise RuntimeError(f"torque on id {i}: result {res}, error {err}")
+        PH.write4ByteTxRx(port, i, 112, 200)
+        PH.write4ByteTxRx(port, i, 108, 50)
+
+
+def _stats(samples: list[float]) -> tuple[float, float]:
+    s = sorted(samples)
+    return statistics.median(s), s[min(len(s) - 1, int(0.99 * len(s)))]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cycles", type=int, default=4000, help="cycles per transport (default 4000)")
+    ap.add_argument("--rounds", type=int, default=8, help="interleaved rounds (default 8)")
+    args = ap.parse_args(argv)
+
+    # in-process
+    clock = SimClock()
+    bus = SimulatedBus(clock=clock)
+    sim_port = SimPortHandler(bus)
+    sim_port.openPort()
+    _torque_on(sim_port)
+    inproc = Cycle(sim_port, on_cycle=lambda: clock.advance(0.010))
+
+    # canned: the reply bytes of a real sync read of three servos
+    sr = GroupSyncRead(sim_port, PH, 132, 4)
+    rec = []
+    for i in IDS:
+        sr.addParam(i)
+    sim_port.ser.tx_log = rec
+    sr.txRxPacket()
+    sim_port.ser.tx_log = None
+    reply = SimulatedBus(clock=SimClock()).process(rec[0], 1_000_000)
+    canned_port = CannedPort(reply)
+    canned_port.openPort()
+    canned = Cycle(canned_port)
+
+    # pty, server in its own process
+    proc = subprocess.Popen([sys.executable, "-m", "sim"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        path = proc.stdout.readline().strip()
+        pty_port = PortHandler(path)
+        if not pty_port.openPort():
+            raise RuntimeError(f"cannot open {path}")
+        _torque_on(pty_port)
+        pty = Cycle(pty_port)
+
+        for c in (canned, inproc, pty):  # warm-up
+            c.run(200)
+        res = {"canned": [], "inproc": [], "pty": []}
+        per = max(1, args.cycles // args.rounds)
+        for _ in range(args.rounds):
+            res["canned"] += canned.run(per)
+            res["inproc"] += inproc.run(per)
+            res["pty"] += pty.run(per)
+        pty_port.closePort()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
+
+    med = {k: _stats(v) for k, v in res.items()}
+    floor = med["canned"][0]
+    print(f"3-servo Sync Write + Sync Read cycle via dynamixel-sdk "
+          f"({len(res['canned'])} cycles each, {args.rounds} interleaved rounds, "
+          f"python {sys.version.split()[0]}, {os.cpu_count()} cpus)")
+    print(f"{'transport':10s} {'median us':>10s} {'p99 us':>10s} {'x canned':>9s}")
+    for k in ("canned", "inproc", "pty"):
+        m, p = med[k]
+        print(f"{k:10s} {m:10.1f} {p:10.1f} {m / floor:9.2f}")
+    ok_in = med["inproc"][0] <= 1.5 * floor
+    ok_pty = med["pty"][0] <= 300.0
+    print(f"target inproc <= 1.5x canned: {'MET' if ok_in else 'NOT MET'} "
+          f"({med['inproc'][0] / floor:.2f}x); simulator share {med['inproc'][0] - floor:.1f} us/cycle")
+    print(f"target pty median <= 300 us: {'MET' if ok_pty else 'NOT MET'} ({med['pty'][0]:.1f} us)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
