@@ -1,0 +1,168 @@
+"""Tests of the gimbal-lock analysis and the on_lock policies (gimbalctl.lock and trajectory.plan).
+
+The test path is the slerp Rx(g) Ry(theta) Rx(-90 deg), theta 60 -> 120 deg: a one-parameter subgroup (so it
+IS the slerp between its ends) whose roll axis passes exactly g from the pan axis at theta = 90 deg, and
+whose end points are 30 deg from the pole. Quaternions scalar-first (w, x, y, z).
+
+Tolerance on the reported minimum margin: the planner samples the path at <= 0.5 deg of rotation and
+<= 0.5 deg of every joint per sample; near the closest approach pan moves at ~1/sin(g) times the path
+rate, so samples are <= 0.5 deg * sin(1 deg) = 0.009 deg of arc apart there, and the sampled minimum of
+margin(s) ~ sqrt(g^2 + d^2) is within d^2 / (2 g) < 1e-4 deg of the true one. We allow 1e-3 deg.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from gimbalctl.errors import GimbalLockRefused, GimbalLockWarning
+from gimbalctl.kinematics import GimbalKinematics
+from gimbalctl.lock import LockReport, LockWindow, analyse, orientation_lock_margin
+from gimbalctl.trajectory import Waypoint, plan, plan_move
+from gimbalctl.trajfile import chain_quat_from_euler_rad
+
+KIN = GimbalKinematics()
+V = np.radians([240.0, 240.0, 240.0])
+A = np.array([10.0, 10.0, 10.0])
+THRESH = math.radians(15.0)
+TOL_DEG = 1e-3
+
+
+def qx(angle_rad):
+    return np.array([math.cos(angle_rad / 2), math.sin(angle_rad / 2), 0.0, 0.0])
+
+
+def qmul(p, q):
+    pw, px, py, pz = p
+    qw, qx_, qy, qz = q
+    return np.array([pw * qw - px * qx_ - py * qy - pz * qz, pw * qx_ + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx_, pw * qz + px * qy - py * qx_ + pz * qw])
+
+
+def pass_quat(g_deg, theta_deg, rho_deg=-90.0):
+    """Rx(g) Ry(theta) Rx(rho)."""
+    return qmul(qmul(qx(math.radians(g_deg)), chain_quat_from_euler_rad(0.0, math.radians(theta_deg), 0.0)),
+                qx(math.radians(rho_deg)))
+
+
+def pole_pass(g_deg=1.0):
+    return [Waypoint(pass_quat(g_deg, 60.0), label="a"), Waypoint(pass_quat(g_deg, 120.0), label="b")]
+
+
+def reached(tr, wps, tol_rad=1e-9):
+    for w, t in zip(wps, tr.waypoint_times):
+        q = KIN.forward(tr.sample(t))
+        chord = min(np.linalg.norm(q - w.quat), np.linalg.norm(q + w.quat))   # ~ half the angle
+        assert 4 * math.asin(min(1.0, chord / 2)) < tol_rad
+
+
+def test_orientation_margin_matches_joint_margin():
+    rng = np.random.default_rng(3)
+    joints = rng.uniform(-3, 3, size=(500, 3))
+    assert np.allclose(orientation_lock_margin(KIN.forward(joints)), KIN.lock_margin(joints), atol=1e-7)
+    assert orientation_lock_margin(pass_quat(1.0, 90.0)) == pytest.approx(math.radians(1.0), abs=1e-12)
+
+
+def test_one_degree_pass_warns_with_the_right_margin(caplog):
+    wps = pole_pass(1.0)
+    with caplog.at_level(logging.WARNING, logger="gimbalctl.trajectory"):
+        with pytest.warns(GimbalLockWarning) as rec:
+            tr = plan(wps, KIN, V, A, lock_warn_rad=THRESH)
+    rep = tr.lock
+    assert isinstance(rep, LockReport)
+    assert math.degrees(rep.min_margin_rad) == pytest.approx(1.0, abs=TOL_DEG)
+    assert rep.threshold_rad == THRESH and rep.policy == "warn" and not rep.avoided
+    # the closest approach is at theta = 90 deg: the middle of a symmetric pass, in time too
+    assert rep.min_margin_time_s == pytest.approx(tr.duration / 2, abs=0.02)
+    assert len(rep.windows) == 1
+    w = rep.windows[0]
+    assert isinstance(w, LockWindow)
+    t0, t1, m, rates = w                                     # the brief's tuple form
+    assert 0 < t0 < rep.min_margin_time_s < t1 < tr.duration
+    assert m == rep.min_margin_rad
+    # inside the window pan and roll run at their limit (the exact path is slowed, not left)
+    assert rates[0] == pytest.approx(V[0], rel=1e-3) and rates[2] == pytest.approx(V[2], rel=1e-3)
+    # the window edges are where the margin crosses the threshold
+    for te in (t0, t1):
+        assert math.degrees(float(KIN.lock_margin(tr.sample(te)))) == pytest.approx(15.0, abs=0.05)
+    msg = str(rec[0].message)
+    assert "within 1.000 deg" in msg and f"[{t0:.3f} s .. {t1:.3f} s]" in msg and "pan 240.0" in msg
+    assert msg == rep.warn_message()
+    assert any("within 1.000 deg" in r.getMessage() for r in caplog.records)
+    reached(tr, wps)
+    # the exact orientation path, so the margin along the output never drops below the pass distance
+    assert np.degrees(KIN.lock_margin(tr.joints)).min() >= 1.0 - TOL_DEG
+
+
+def test_warning_comes_before_returning_and_far_paths_are_silent():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GimbalLockWarning)   # a warning would raise here
+        tr = plan([Waypoint(pass_quat(1, 0.0)), Waypoint(pass_quat(1, 40.0))], KIN, V, A, lock_warn_rad=THRESH)
+    assert not tr.lock.near_lock and tr.lock.windows == []
+    # the margin decreases monotonically along this path: the minimum is at its end
+    assert tr.lock.min_margin_rad == pytest.approx(float(orientation_lock_margin(pass_quat(1, 40.0))), abs=1e-9)
+
+
+def test_error_policy_refuses_naming_margin_and_window():
+    with pytest.raises(GimbalLockRefused, match=r"within 1\.000 deg.*\[\d+\.\d{3} s \.\. \d+\.\d{3} s\].*"
+                                                r"on_lock = 'error'"):
+        plan(pole_pass(1.0), KIN, V, A, on_lock="error", lock_warn_rad=THRESH)
+    with pytest.raises(GimbalLockRefused):
+        plan_move(KIN.inverse(pass_quat(1, 60.0)), pass_quat(1, 120.0), KIN, V, A, on_lock="error",
+                  lock_warn_rad=THRESH)
+
+
+def test_avoid_keeps_the_margin_and_reaches_the_waypoints():
+    wps = pole_pass(1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", GimbalLockWarning)
+        tr = plan(wps, KIN, V, A, on_lock="avoid", lock_warn_rad=THRESH)
+    rep = tr.lock
+    assert rep.avoided and rep.policy == "avoid"
+    assert math.degrees(rep.min_margin_rad) >= 15.0 - 1e-9
+    assert np.degrees(KIN.lock_margin(tr.joints)).min() >= 15.0 - 1e-9
+    assert np.degrees(orientation_lock_margin(tr.quats)).min() >= 15.0 - 1e-6
+    reached(tr, wps)
+    # the detour leaves the slerp between the waypoints: reported, and bounded by the keyhole size
+    assert 1.0 < math.degrees(rep.max_deviation_rad) < 30.0
+    assert np.abs(tr.joint_velocities).max(axis=0) == pytest.approx(np.abs(tr.joint_velocities).max(axis=0))
+    assert np.all(np.abs(tr.joint_velocities).max(axis=0) <= V * (1 + 1e-5))
+    assert np.all(np.abs(tr.joint_accelerations).max(axis=0) <= A * (1 + 1e-5))
+
+
+def test_avoid_smooth_mode_and_several_passes():
+    wps = [Waypoint(pass_quat(2, 60.0)), Waypoint(pass_quat(2, 120.0)), Waypoint(pass_quat(2, 60.0))]
+    tr = plan(wps, KIN, V, A, on_lock="avoid", interpolation="smooth", lock_warn_rad=THRESH)
+    assert tr.lock.avoided and math.degrees(tr.lock.min_margin_rad) >= 15.0 - 1e-9
+    reached(tr, wps, tol_rad=1e-5)        # interior waypoint passed at speed: output-grid interpolation
+
+
+def test_avoid_cannot_move_a_waypoint_inside_the_threshold():
+    wps = [Waypoint(pass_quat(1, 60.0)), Waypoint(pass_quat(1, 85.0), label="too close")]
+    with pytest.warns(GimbalLockWarning, match=r"waypoint\(s\) 1 \('too close'\) lie inside the threshold "
+                                               r"themselves and cannot be avoided"):
+        tr = plan(wps, KIN, V, A, on_lock="avoid", lock_warn_rad=THRESH)
+    reached(tr, wps)                                        # not silently moved
+    assert tr.lock.unavoidable == ["1 ('too close')"]
+
+
+def test_analyse_windows_on_a_synthetic_plan():
+    t = np.linspace(0, 2, 201)
+    tilt = np.radians(60 + 29 * np.sin(np.pi * t / 2))     # peaks at 89 deg at t = 1
+    joints = np.stack([t, tilt, -t], axis=1)
+    vel = np.gradient(joints, t, axis=0)
+    rep = analyse(t, joints, vel, KIN, math.radians(10.0))
+    assert math.degrees(rep.min_margin_rad) == pytest.approx(1.0, abs=1e-9)
+    assert rep.min_margin_time_s == pytest.approx(1.0)
+    (w,) = rep.windows
+    # margin < 10 deg <=> tilt > 80 deg <=> sin(pi t / 2) > 20/29
+    edge = 2 / math.pi * math.asin(20 / 29)
+    assert w.t_start_s == pytest.approx(edge, abs=2e-3) and w.t_end_s == pytest.approx(2 - edge, abs=2e-3)
+    assert np.allclose(w.peak_joint_rates[[0, 2]], 1.0)
+    assert "within 1.000 deg" in rep.warn_message() and "threshold lock_warn_deg = 10 deg" in rep.warn_message()
+    far = analyse(t, np.zeros((201, 3)), np.zeros((201, 3)), KIN, math.radians(10.0))
+    assert far.windows == [] and not far.near_lock
