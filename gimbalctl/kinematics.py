@@ -8,8 +8,13 @@ active rotations (see :mod:`gimbalctl.rotation`).
 Inverse kinematics (:meth:`GimbalKinematics.inverse`):
 
 * Branch A is the closed-form ZYX decomposition with tilt in [-pi/2, pi/2], computed with the direct
-  Bernardes-Viollet formulas (tilt = 2 atan2(hypot, hypot) - pi/2: no asin, full precision up to the
-  pole). Branch B is ``(pan + pi, pi - tilt, roll + pi)``, the same rotation with the tilt past 90 deg.
+  Bernardes-Viollet formulas as scipy's ``as_euler`` does: tilt = 2 atan2(|(w+y, z-x)|, |(w-y, x+z)|)
+  - pi/2 (atan2 of two vector norms: no asin, no subtraction of nearly equal numbers, full precision
+  up to the pole; the norms are sqrt(a*a + b*b), which is as accurate as np.hypot for quaternion-sized
+  numbers and several times faster; huge inputs are rescaled first). pan = hs + hd and roll = hs - hd
+  with hs = atan2(x+z, w-y), hd = atan2(z-x, w+y). Branch B is ``(pan + pi, pi - tilt, roll + pi)``,
+  the same rotation with the tilt past 90 deg. The quaternion sign is canonicalised first, so ``q`` and
+  ``-q`` give bit-identical joints.
 * Each joint of each branch is moved by whole turns to the copy nearest the reference joints that lies
   within that joint's limits; candidates with any joint outside its limits are dropped; the candidate
   with the least weighted squared joint motion wins (branch A on a tie).
@@ -22,7 +27,11 @@ Inverse kinematics (:meth:`GimbalKinematics.inverse`):
   solution of the one before, so the joint path is continuous (no 360-degree wraps, branch kept
   unless the other one is nearer). The work is vectorised: a whole stretch of samples is solved under
   the hypothesis "same branch, turn-unwrapped", checked in one pass, and only samples where the
-  hypothesis fails (branch switch, limit, pole) are solved one by one.
+  hypothesis fails (branch switch, limit, pole) are solved one by one. The choice is greedy, sample
+  by sample: it does not look ahead. A finely sampled path passing near the pole therefore follows
+  branch A through the fast ~180 deg pan swing (the keyhole) even when the tilt limits would allow
+  going over the top on branch B; branch B is taken only when it is nearer at some sample (e.g. when
+  the swing falls inside one step). Anticipating the pole is the planner's job.
 * When no candidate fits the limits, :class:`~gimbalctl.errors.UnreachableError` is raised; its
   ``distance_rad`` is the geodesic angle from the target to the nearest reachable orientation found
   (a local search from the joint-clamped candidates: an upper bound, exact in the usual cases), its
@@ -649,6 +658,7 @@ class GimbalKinematics:
             f"joint limits (deg: {limits}); the nearest reachable orientation is "
             f"{math.degrees(dist):.3f} deg away, at joints {_fmt_joints_deg(joints)}"
         )
+        log.debug("unreachable: %s", msg)
         err = UnreachableError(msg)
         err.distance_rad = float(dist)
         err.nearest_joints = np.asarray(joints, dtype=float)

@@ -60,6 +60,8 @@ IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 _EULER_SINGULAR_EPS = 1e-12
 # Below this quaternion-space angle (rad) slerp falls back to normalised lerp.
 _SLERP_LERP_EPS = 1e-9
+# Samples per block in long vectorised loops (keeps temporaries in the CPU cache).
+_BLOCK = 8192
 
 
 # --------------------------------------------------------------------------------------------
@@ -546,16 +548,25 @@ def slerp(q0, q1, t, shortest: bool = True) -> np.ndarray:
         if a.ndim == 1 and b.ndim == 1:
             # one pair, many t: two sines and a (M, 2) @ (2, 4) product (fast path)
             th = float(theta)
-            s = math.sin(th)
+            inv_s = 1.0 / math.sin(th)
             tf = t.reshape(-1)
-            coef = np.empty((tf.shape[0], 2))
-            np.sin((1.0 - tf) * th, out=coef[:, 0])
-            np.sin(tf * th, out=coef[:, 1])
-            coef /= s
-            # exact end points even if np.sin and math.sin differ in the last bit
-            coef[tf == 0.0] = (1.0, 0.0)
-            coef[tf == 1.0] = (0.0, 1.0)
-            return (coef @ np.stack((a, b))).reshape(t.shape + (4,))
+            n = tf.shape[0]
+            ab = np.stack((a, b))
+            out = np.empty((n, 4))
+            coef = np.empty((min(n, _BLOCK), 2))
+            for s0 in range(0, n, _BLOCK):  # cache-sized blocks: about 2x faster for long t
+                e0 = min(n, s0 + _BLOCK)
+                tb = tf[s0:e0]
+                cb = coef[: e0 - s0]
+                np.multiply(1.0 - tb, th, out=cb[:, 0])
+                np.multiply(tb, th, out=cb[:, 1])
+                np.sin(cb, out=cb)
+                cb *= inv_s
+                np.matmul(cb, ab, out=out[s0:e0])
+            # exact end points whatever the rounding of sin(th) * (1 / sin(th))
+            out[tf == 0.0] = a
+            out[tf == 1.0] = b
+            return out.reshape(t.shape + (4,))
         th = theta[..., None]
         s = np.sin(th)
         return (np.sin((1.0 - tt) * th) / s) * a + (np.sin(tt * th) / s) * b

@@ -28,6 +28,13 @@ def rot_err(p, q):
     return float(np.max(rt.quat_angle(p, q)))
 
 
+def quat_err_up_to_sign(p, q):
+    """max over samples of min(|p - q|, |p + q|) (component-wise quaternion distance, sign-free)."""
+    p = np.asarray(p).reshape(-1, 4)
+    q = np.asarray(q).reshape(-1, 4)
+    return float(np.max(np.minimum(np.linalg.norm(p - q, axis=1), np.linalg.norm(p + q, axis=1))))
+
+
 @pytest.fixture(scope="module")
 def kin():
     return GimbalKinematics()
@@ -76,6 +83,7 @@ def test_forward_inverse_random_path(kin, rots):
     joints = kin.inverse(q)
     assert joints.shape == (N, 3)
     assert rot_err(kin.forward(joints), q) < 1e-9
+    assert quat_err_up_to_sign(kin.forward(joints), q) < 1e-9
     assert kin.within_limits(joints).all()
     # -q gives the same joints
     np.testing.assert_allclose(kin.inverse(-q), joints, atol=1e-12)
@@ -112,6 +120,7 @@ def test_forward_inverse_near_both_poles(kin, sign, delta):
     jp = kin.inverse(q)
     assert np.isfinite(jp).all()
     assert rot_err(kin.forward(jp), q) < 1e-9
+    assert quat_err_up_to_sign(kin.forward(jp), q) < 1e-9
     # tilt itself stays accurate (no asin)
     tilt = kin.inverse(q[0])[1]
     assert abs(abs(math.cos(tilt)) - abs(math.cos(joints[0, 1]))) < 1e-15
@@ -137,9 +146,10 @@ def test_exact_pole_no_nan_and_pan_kept(kin, tilt):
     assert rot_err(kin.forward(j0), q) < 1e-12
 
 
-def test_exact_pole_on_a_path_keeps_pan(kin):
-    # straight up the tilt axis through +90 with pan fixed at 40 deg: the pole sample keeps pan
-    tilts = np.linspace(D(80), D(100), 21)  # includes exactly 90
+@pytest.mark.parametrize("pole", [90.0, -90.0])
+def test_exact_pole_on_a_path_keeps_pan(kin, pole):
+    # straight along the tilt axis through the pole with pan fixed at 40 deg: the pole sample keeps pan
+    tilts = np.radians(np.linspace(pole - 10, pole + 10, 21))  # includes the pole exactly
     joints = np.column_stack([np.full(21, D(40)), tilts, np.full(21, D(5))])
     q = kin.forward(joints)
     out = kin.inverse(q, near=joints[0])
