@@ -530,6 +530,13 @@ def slerp(q0, q1, t, shortest: bool = True) -> np.ndarray:
     a = _unit(q0, "q0")
     b = _unit(q1, "q1")
     t = _validate_finite(t, "t")
+    try:
+        np.broadcast_shapes(t.shape, a.shape[:-1], b.shape[:-1])
+    except ValueError:
+        raise ValueError(
+            f"t of shape {t.shape} does not broadcast against the batch shapes of q0 {a.shape[:-1]} "
+            f"and q1 {b.shape[:-1]} (give t shape (N, 1) to evaluate every pair at N times)"
+        ) from None
     dot = np.einsum("...i,...i->...", a, b)
     if shortest:
         flip = dot < 0

@@ -331,6 +331,9 @@ def test_slerp_broadcasting_shapes(quats):
     assert rt.slerp(quats[:7], quats[7:14], 0.5).shape == (7, 4)
     assert rt.slerp(quats[:7], quats[1], np.linspace(0, 1, 7)).shape == (7, 4)
     assert rt.slerp(quats[0], quats[1], np.zeros((2, 3))).shape == (2, 3, 4)
+    assert rt.slerp(quats[:7], quats[7:14], np.zeros((5, 1))).shape == (5, 7, 4)
+    with pytest.raises(ValueError, match=r"t of shape \(5,\) does not broadcast against .* q0 \(7,\)"):
+        rt.slerp(quats[:7], quats[7:14], np.zeros(5))
 
 
 # --------------------------------------------------------------------------------------------
