@@ -43,12 +43,14 @@ def main(argv=None) -> int:
     n = args.samples
 
     kin = GimbalKinematics()
-    # a long slerp from (pan, tilt, roll) = (10, -20, 30) deg to (160, 55, 120) deg: both outer joints
-    # turn through large angles, tilt stays clear of the pole
-    q0 = kin.forward(np.radians([10.0, -20.0, 30.0]))
-    q1 = kin.forward(np.radians([160.0, 55.0, 120.0]))
+    # a long slerp from (pan, tilt, roll) = (100, -20, 30) deg to (250, 55, 120) deg: both outer joints
+    # turn through large angles, pan crosses 180 deg (scipy's principal angles wrap there, ours stay
+    # continuous), tilt stays clear of the pole
+    start = np.radians([100.0, -20.0, 30.0])
+    q0 = kin.forward(start)
+    q1 = kin.forward(np.radians([250.0, 55.0, 120.0]))
     t = np.linspace(0.0, 1.0, n)
-    near = np.radians([10.0, -20.0, 30.0])
+    near = start
 
     def ours():
         return kin.inverse(rt.slerp(q0, q1, t), near=near)
@@ -71,6 +73,7 @@ def main(argv=None) -> int:
     branch_a = np.abs(j_ours[:, 1]) <= np.pi / 2
     ang_diff = float(np.max(np.abs((j_ours[branch_a] - e_scipy[branch_a] + np.pi) % (2 * np.pi) - np.pi)))
     step_max = float(np.max(np.abs(np.diff(j_ours, axis=0))))
+    step_max_scipy = float(np.max(np.abs(np.diff(e_scipy, axis=0))))
 
     # per-call (control tick) cost: one quaternion, one solve near the current joints
     qs = rt.slerp(q0, q1, np.linspace(0, 1, 2000))
@@ -91,7 +94,8 @@ def main(argv=None) -> int:
     print(f"ratio scipy / gimbalctl: {ratio:.1f}x  (target >= {TARGET_RATIO:.0f}x: "
           f"{'met' if ratio >= TARGET_RATIO else 'NOT met'})")
     print(f"agreement: max rotation difference {rot_diff:.2e} rad; max angle difference on branch A "
-          f"({int(branch_a.sum())} samples) {ang_diff:.2e} rad; largest joint step {np.degrees(step_max):.4f} deg")
+          f"({int(branch_a.sum())} samples) {ang_diff:.2e} rad; largest joint step {np.degrees(step_max):.4f} deg "
+          f"(scipy's principal angles: {np.degrees(step_max_scipy):.1f} deg)")
     print(f"per call: inverse(q, near) {t_tick * 1e6:.1f} us; scipy single as_euler {t_tick_scipy * 1e6:.1f} us")
     ok = rot_diff < 1e-9 and ang_diff < 1e-9
     if not ok:
