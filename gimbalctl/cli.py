@@ -698,8 +698,8 @@ def cmd_goto(args: argparse.Namespace) -> int:
         "min_lock_margin_deg": math.degrees(float(traj.lock.min_margin_rad)),
         "final_quaternion_wxyz": [float(v) for v in q],
         "final_joints_deg": {n: math.degrees(float(v)) for n, v in zip(AXES, joints)},
-        "final_error_deg": err_deg,
         **_result_dict(result),
+        "target_error_deg": err_deg,
     }
     if _want_json(args):
         _json_out(data)
@@ -720,6 +720,11 @@ def _plan_report(traj, spec, config, path: str) -> dict:
     peak_v = np.max(np.abs(traj.joint_velocities), axis=0) if len(traj.times) else np.zeros(3)
     peak_a = np.max(np.abs(traj.joint_accelerations), axis=0) if len(traj.times) else np.zeros(3)
     lock = traj.lock
+    if lock is None:  # plan() always reports; only joint-space moves come without one
+        from gimbalctl.lock import analyse
+
+        lock = analyse(traj.times, traj.joints, traj.joint_velocities, config.kinematics(),
+                       config.lock_warn_rad)
     segments = []
     for s in traj.segments:
         segments.append({
@@ -727,6 +732,8 @@ def _plan_report(traj, spec, config, path: str) -> dict:
             "requested_s": None if s.requested_s is None else float(s.requested_s),
             "planned_s": float(s.planned_s),
             "stretched": bool(s.stretched),
+            "min_feasible_s": (None if getattr(s, "min_feasible_s", None) is None
+                               else float(s.min_feasible_s)),
         })
     windows = []
     for w in lock.windows:
@@ -751,6 +758,11 @@ def _plan_report(traj, spec, config, path: str) -> dict:
         "min_lock_margin_time_s": float(lock.min_margin_time_s),
         "lock_threshold_deg": math.degrees(float(lock.threshold_rad)),
         "lock_windows": windows,
+        "lock_policy": getattr(lock, "policy", None),
+        "lock_avoided": bool(getattr(lock, "avoided", False)),
+        "lock_max_deviation_deg": math.degrees(float(getattr(lock, "max_deviation_rad", 0.0))),
+        "lock_unavoidable_waypoints": [str(x) for x in getattr(lock, "unavoidable", [])],
+        "notes": [str(x) for x in getattr(lock, "notes", [])],
     }
 
 
@@ -785,6 +797,14 @@ def _print_plan_report(rep: dict) -> None:
                  f"{w['min_margin_deg']:.2f} deg, peak rates (deg/s) {rates}")
     else:
         _out("             no warning windows")
+    if rep.get("lock_avoided"):
+        _out(f"             on_lock = avoid: detour planned, largest deviation from the requested "
+             f"path {rep['lock_max_deviation_deg']:.2f} deg")
+    if rep.get("lock_unavoidable_waypoints"):
+        _out("             waypoints inside the threshold (not avoidable): "
+             + ", ".join(rep["lock_unavoidable_waypoints"]))
+    for note in rep.get("notes", []):
+        _out(f"note         {note}")
 
 
 def _plot_plan(traj, config, out: str) -> None:

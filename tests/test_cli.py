@@ -368,7 +368,7 @@ def test_goto_subprocess_euler():
     assert (fj["pan"], fj["tilt"], fj["roll"]) == (pytest.approx(60, abs=0.3),
                                                   pytest.approx(20, abs=0.3),
                                                   pytest.approx(-10, abs=0.3))
-    assert data["final_error_deg"] < 0.3
+    assert data["target_error_deg"] < 0.3
 
 
 def test_goto_quat_non_unit_is_normalised(capsys):
