@@ -312,7 +312,7 @@ def _normalised_quat(q: Sequence[float]):
 
     arr = np.asarray(q, dtype=float)
     norm = float(np.linalg.norm(arr))
-    if abs(norm - 1.0) > 1e-6:
+    if abs(norm - 1.0) > 1e-3:  # the trajectory files' tolerance: 4-decimal input is fine
         _err(f"note: --quat had norm {norm:.6g}; normalised to unit length")
     return arr / norm
 
@@ -563,6 +563,18 @@ def _load_trajectory(path: str):
     return load_trajectory(path)
 
 
+def _plan_notes(traj) -> None:
+    """Before moving: say what the lock policy changed, and the planner's notes (stderr)."""
+    lock = traj.lock
+    if lock is None:
+        return
+    if getattr(lock, "avoided", False):
+        _err(f"on_lock = avoid: detour planned around gimbal lock, largest deviation from the "
+             f"requested path {_fmt_deg(getattr(lock, 'max_deviation_rad', 0.0))} deg")
+    for note in getattr(lock, "notes", []) or []:
+        _err(f"note: {_norm_text(note)}")
+
+
 def _plan_spec(spec, config, *, on_lock: str, start_joints=None):
     from gimbalctl.trajectory import plan
 
@@ -678,6 +690,7 @@ def cmd_goto(args: argparse.Namespace) -> int:
                          on_lock=config.on_lock, lock_warn_rad=config.lock_warn_rad)
         # Any GimbalLockWarning has been printed by now: before the move starts.
         if not _want_json(args):
+            _plan_notes(traj)
             end = np.round(np.degrees(traj.joints[-1]), 2) + 0.0
             stretched = ""
             if args.duration is not None and traj.duration > args.duration + 1e-6:
@@ -984,6 +997,8 @@ def cmd_play(args: argparse.Namespace) -> int:
         start = np.asarray(g.joints(), dtype=float)
         traj = _plan_spec(spec, config, on_lock=config.on_lock, start_joints=start)
         # Warnings (gimbal lock) were printed while planning, before anything moves.
+        if not _want_json(args):
+            _plan_notes(traj)
         tty = sys.stderr.isatty()
         show = args.progress if args.progress is not None else tty
         progress = _Progress(traj, g.kinematics, bool(show), tty=tty)
