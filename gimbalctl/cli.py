@@ -321,11 +321,20 @@ def _normalised_quat(q: Sequence[float]):
 # The parser
 # --------------------------------------------------------------------------------------------
 
+def _exit_code_help() -> str:
+    """The exit codes, in order, as one sentence for --help (built from EXIT_CODES)."""
+    labels: dict[int, list[str]] = {0: ["ok"]}
+    for _, code, label in EXIT_CODES:
+        labels.setdefault(code, [])
+        if label not in labels[code]:
+            labels[code].append(label)
+    labels[EXIT_INTERNAL] = ["other error (including an unexpected one)"]
+    return ", ".join(f"{code} {' / '.join(v)}" for code, v in sorted(labels.items()))
+
+
 EPILOG = (
     CONVENTION + "\n\n"
-    "Exit codes: 0 ok, 2 usage, 3 configuration or trajectory file, 4 communication, "
-    "5 servo fault (hardware error, tracking, stall), 6 unreachable target, 7 refused for gimbal "
-    "lock, 8 missing optional dependency, 130 interrupted (Ctrl-C).\n\n"
+    "Exit codes: " + _exit_code_help() + ".\n\n"
     "Ports: a serial device path (/dev/ttyUSB0, or the pty `gimbalctl sim` prints), or "
     "'sim://' for the in-process simulated gimbal ('sim://?clock=virtual' runs on simulated time, "
     "'sim://?bus=FILE' loads a simulated bus description)."
@@ -1012,8 +1021,12 @@ def cmd_play(args: argparse.Namespace) -> int:
             kwargs["record"] = args.record
         try:
             result = g.execute(traj, **kwargs)
-        finally:
+        except BaseException:
             progress.finish()
+            if args.record is not None and Path(args.record).is_file():
+                _err(f"partial record written to {args.record}")
+            raise
+        progress.finish()
     summary = {"file": args.file, "planned_duration_s": float(traj.duration),
                "min_lock_margin_deg": math.degrees(float(traj.lock.min_margin_rad)),
                **_result_dict(result)}

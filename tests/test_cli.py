@@ -809,3 +809,35 @@ def test_calibrate_writes_config_in_process(tmp_path, monkeypatch, capsys):
 def test_sim_missing_bus_file_exit_3(tmp_path, capsys):
     assert cli.main(["sim", "--bus", str(tmp_path / "none.toml")]) == 3
     assert "none.toml" in capsys.readouterr().err
+
+
+def test_fault_during_playback_exit_5_and_partial_record(traj_file, tmp_path, monkeypatch, capsys):
+    """An overload injected mid-play: the loop stops, the record is kept, exit 5 naming the axis."""
+    from gimbalctl.controller import Gimbal
+
+    held = {}
+    orig_connect = Gimbal.connect.__func__
+
+    def connect(cls, config=None, **kw):
+        held["g"] = orig_connect(cls, config, **kw)
+        return held["g"]
+
+    monkeypatch.setattr(Gimbal, "connect", classmethod(connect))
+    calls = {"n": 0}
+    orig_progress = cli._Progress.__call__
+
+    def progress(self, p):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            held["g"].sim_bus.faults.hardware_error(2, "overload")
+        return orig_progress(self, p)
+
+    monkeypatch.setattr(cli._Progress, "__call__", progress)
+    rec = tmp_path / "fault.csv"
+    assert cli.main(["--port", VPORT, "play", str(traj_file), "--record", str(rec)]) == 5
+    err = capsys.readouterr().err
+    assert f"partial record written to {rec}" in err
+    last = _last_line(err)
+    assert last.startswith("gimbalctl: servo fault:") and "tilt" in last and "Overload" in last
+    assert "gimbalctl reboot tilt" in last
+    assert rec.is_file() and 40 <= len(rec.read_text().splitlines())
