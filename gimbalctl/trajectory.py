@@ -52,6 +52,7 @@ _MAX_JOINT_STEP = math.radians(0.5)      # and <= 0.5 deg of any joint apart (re
 _MIN_INTERVALS = 4                       # per segment / piece between stops
 _DEFAULT_SAMPLE_DT = 0.01
 _BIG = 1e300                             # "no bound" that keeps 0 * bound finite
+_PAIRS = {c: np.triu_indices(c, 1) for c in (2, 4, 6, 8)}
 
 
 # --------------------------------------------------------------------------------------------- data types
@@ -209,8 +210,10 @@ def _slerp_rows(q0, q1, h, shortest=True):
 
 
 def _quat_angle(p, q):
-    d = np.abs(np.sum(p * q, axis=-1))
-    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+    """Geodesic angle (rad) between unit quaternions, q == -q; accurate for tiny angles (no arccos)."""
+    sgn = np.where(np.sum(p * q, axis=-1) < 0, -1.0, 1.0)[..., None]
+    q = q * sgn
+    return 4.0 * np.arctan2(np.linalg.norm(q - p, axis=-1), np.linalg.norm(q + p, axis=-1))
 
 
 # ------------------------------------------------------------------------------ time parameterisation
@@ -284,36 +287,43 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
     D = q.shape[1]
     e = np.concatenate([m0, m1 + two_h[:, None] * d2_1], axis=1)
     f = np.concatenate([d2_0, d2_1], axis=1)
-    Ar = np.concatenate([A, A])[None, :].repeat(n - 1, axis=0)
+    Ar = np.concatenate([A, A])
     tiny = 1e-12
-    moving = np.abs(e) > tiny
-    e_safe = np.where(moving, e, 1.0)
-    beta = np.where(moving, -f / e_safe, 0.0)                 # lo = alpha + beta x, hi = gamma + beta x
-    gamma = np.where(moving, Ar / np.abs(e_safe), _BIG)
-    alpha = -gamma
+    ae = np.abs(e)
+    moving = ae > tiny
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inv_ae = np.where(moving, 1.0 / ae, 0.0)
+        beta = -f * np.sign(e) * inv_ae                       # lo = -gamma + beta x, hi = gamma + beta x
+        gamma = np.where(moving, Ar * inv_ae, _BIG)
         # pure x bounds from rows with e ~ 0: |f| x <= A
-        xb = np.where(~moving & (np.abs(f) > 0), Ar / np.abs(f), np.inf).min(axis=1)
-        # lo_c(x) <= hi_d(x) for all row pairs: (beta_c - beta_d) x <= gamma_d - alpha_c
-        coef = beta[:, :, None] - beta[:, None, :]
-        rhs = gamma[:, None, :] - alpha[:, :, None]
-        pair = np.where(coef > 0, rhs / np.where(coef > 0, coef, 1.0), np.inf).min(axis=(1, 2))
+        if moving.all():
+            xb = np.full(n - 1, np.inf)
+        else:
+            xb = np.where(~moving & (np.abs(f) > 0), Ar / np.abs(f), np.inf).min(axis=1)
+        # lo_c(x) <= hi_d(x) for all row pairs c < d: |beta_c - beta_d| x <= gamma_c + gamma_d
+        iu, ju = _PAIRS[2 * D]
+        pair = ((gamma[:, iu] + gamma[:, ju]) / np.abs(beta[:, iu] - beta[:, ju])).min(axis=1)
         # hi_d(x) >= -x / (2h) (x_{i+1} >= 0 reachable): (beta_d + 1/(2h)) x >= -gamma_d
-        c2 = beta + 1.0 / two_h[:, None]
-        nonneg = np.where(c2 < 0, gamma / np.where(c2 < 0, -c2, 1.0), np.inf).min(axis=1)
-        # lo_c(x) <= (K - x)/(2h):  (beta_c + 1/(2h)) x <= K/(2h) - alpha_c  ->  x <= p K + r
-        p = np.where(c2 > 0, 1.0 / (two_h[:, None] * np.where(c2 > 0, c2, 1.0)), 0.0)
-        r = np.where(c2 > 0, -alpha / np.where(c2 > 0, c2, 1.0), _BIG)
+        c2 = beta + (1.0 / two_h)[:, None]
+        pos = c2 > 0
+        neg = c2 < 0
+        nonneg = np.where(neg, gamma / np.where(neg, -c2, 1.0), np.inf).min(axis=1)
+        # lo_c(x) <= (K - x)/(2h):  (beta_c + 1/(2h)) x <= K/(2h) + gamma_c  ->  x <= p K + r
+        inv_c2 = np.where(pos, 1.0 / c2, 0.0)
+        p = inv_c2 / two_h[:, None]
+        r = np.where(pos, gamma * inv_c2, _BIG)
     static = np.minimum(np.minimum(xmax[:-1], xb), np.minimum(pair, nonneg))
-    static = np.minimum(static, _BIG)
+    static = np.clip(static, 0.0, _BIG)                       # x = 0 is always admissible
     # Backward pass on D merged rows: min(p_a K + r_a, p_b K + r_b) >= min(p) K + min(r) (K >= 0), a
     # slightly conservative (never infeasible) controllable set that halves the loop work.
     pm = np.minimum(p[:, :D], p[:, D:])
     rm = np.minimum(r[:, :D], r[:, D:])
-    K = _backward(static.tolist(), [c.tolist() for c in pm.T], [c.tolist() for c in rm.T], float(xmax[-1]))
-    x, u = _forward(K, [c.tolist() for c in gamma.T], [c.tolist() for c in beta.T], two_h.tolist())
-    xa = np.array(x)
-    ua = np.array(u)
+    S = np.concatenate([static, [xmax[-1]]])
+    K = _backward(S, pm, rm)
+    x = _forward(K, gamma, beta, two_h)
+    x = np.minimum(np.maximum(x, 0.0), K)
+    u = np.diff(x) / two_h
+    xa, ua = x, u
     sq = np.sqrt(xa)
     denom = sq[:-1] + sq[1:]
     with np.errstate(divide="ignore"):
@@ -325,96 +335,100 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
     return TimeParameterisation(xa, ua, dt, node_times)
 
 
-def _backward(st, P, R, k_end):
-    """K_i = max(0, min(st_i, min_c P[c][i] K_{i+1} + R[c][i])), K_{n-1} = k_end (pure-Python floats)."""
-    n = len(st) + 1
-    K = [0.0] * n
-    K[-1] = k = k_end
-    if len(P) == 3:
-        p0, p1, p2 = P
-        r0, r1, r2 = R
-        for i in range(n - 2, -1, -1):
-            b = st[i]
-            v = p0[i] * k + r0[i]
-            if v < b:
-                b = v
-            v = p1[i] * k + r1[i]
-            if v < b:
-                b = v
-            v = p2[i] * k + r2[i]
-            if v < b:
-                b = v
+def _backward(S, P, R):
+    """Controllable sdot^2 bounds: K_{n-1} = S_{n-1}, K_i = max(0, min(S_i, min_c P[i,c] K_{i+1} + R[i,c])).
+
+    Vectorised where the bound stays on the static curve S (the common case: K_{i+1} = S_{i+1} and
+    the step bound at S_{i+1} is >= S_i, so K_i = S_i); pure-Python floats only where it leaves it
+    (deceleration ramps).
+    """
+    n = len(S)
+    with np.errstate(invalid="ignore", over="ignore"):
+        on_s = np.min(P * S[1:, None] + R, axis=1) >= S[:-1]  # (n-1,) staying on S at node i
+    idx = np.where(~on_s, np.arange(n - 1), -1)
+    last_off = np.maximum.accumulate(idx)                     # last index <= i where on_s is False
+    K = S.copy()
+    Sl = S.tolist()
+    lo = last_off.tolist()
+    Pl = Rl = None
+    c0 = n                                                    # rows [c0, c0 + len) are in Pl / Rl
+    i = n - 2
+    while i >= 0:
+        j = lo[i]                                             # nodes j+1..i stay on S
+        if j < 0:
+            break
+        i = j
+        k = Sl[j + 1]
+        while i >= 0:                                         # off the curve: sequential
+            if i < c0:                                        # convert rows lazily, 512 at a time
+                c0 = max(0, i - 511)
+                Pl = P[c0:i + 1].tolist()
+                Rl = R[c0:i + 1].tolist()
+            b = Sl[i]
+            for pc, rc in zip(Pl[i - c0], Rl[i - c0]):
+                v = pc * k + rc
+                if v < b:
+                    b = v
+            if b >= Sl[i]:
+                break                                         # back on S at node i
             k = b if b > 0.0 else 0.0
             K[i] = k
-        return K
-    rows = list(zip(*P))
-    rrows = list(zip(*R))
-    for i in range(n - 2, -1, -1):
-        b = st[i]
-        for pc, rc in zip(rows[i], rrows[i]):
-            v = pc * k + rc
-            if v < b:
-                b = v
-        k = b if b > 0.0 else 0.0
-        K[i] = k
+            i -= 1
+        i -= 1
     return K
 
 
 def _forward(K, G, B, two_h):
-    """Greedy forward pass: u_i = min(min_c G[c][i] + B[c][i] x_i, (K_{i+1} - x_i) / (2h_i))."""
+    """Greedy forward pass: x_{i+1} = min(K_{i+1}, x_i + 2h_i min_c(G[i,c] + B[i,c] x_i)), x_0 = 0.
+
+    Vectorised where the state rides on K (reaching K_{i+1} from K_i is admissible); sequential only in
+    the acceleration ramps below K.
+    """
     n = len(K)
-    x = [0.0] * n
-    u = [0.0] * (n - 1)
-    xi = 0.0
-    rows = list(zip(*G, *B))
-    C = len(G)
-    if C == 6:
-        for i in range(n - 1):
-            th = two_h[i]
-            g0, g1, g2, g3, g4, g5, b0, b1, b2, b3, b4, b5 = rows[i]
-            best = (K[i + 1] - xi) / th
-            v = g0 + b0 * xi
-            if v < best:
-                best = v
-            v = g1 + b1 * xi
-            if v < best:
-                best = v
-            v = g2 + b2 * xi
-            if v < best:
-                best = v
-            v = g3 + b3 * xi
-            if v < best:
-                best = v
-            v = g4 + b4 * xi
-            if v < best:
-                best = v
-            v = g5 + b5 * xi
-            if v < best:
-                best = v
-            xn = xi + th * best
-            if xn < 0.0:
-                xn = 0.0
-                best = -xi / th
-            u[i] = best
-            x[i + 1] = xn
-            xi = xn
-        return x, u
-    for i in range(n - 1):
-        th = two_h[i]
-        row = rows[i]
-        best = (K[i + 1] - xi) / th
-        for c in range(C):
-            v = row[c] + row[C + c] * xi
+    with np.errstate(invalid="ignore", over="ignore"):
+        on_k = K[:-1] + two_h * np.min(G + B * K[:-1, None], axis=1) >= K[1:]
+    idx = np.where(~on_k, np.arange(n - 1), n)
+    next_off = np.minimum.accumulate(idx[::-1])[::-1]         # first index >= i where on_k is False
+    x = K.copy()
+    x[0] = 0.0
+    Kl = K.tolist()
+    hl = two_h.tolist()
+    nx = next_off.tolist()
+    xl = x.tolist()
+    Gl = Bl = None
+    c0, c1 = 0, 0                                             # rows [c0, c1) are in Gl / Bl
+    i = 0
+    xi = 0.0 if Kl[0] > 0.0 else Kl[0]
+    on = xi >= Kl[0]
+    while i < n - 1:
+        if on:
+            j = nx[i]                                         # nodes i+1..j ride on K
+            if j >= n - 1:
+                break
+            i = j
+            xi = Kl[j]
+        if i >= c1:                                           # convert rows lazily, 512 at a time
+            c0, c1 = i, min(n - 1, i + 512)
+            Gl = G[c0:c1].tolist()
+            Bl = B[c0:c1].tolist()
+        th = hl[i]
+        best = (Kl[i + 1] - xi) / th
+        for gc, bc in zip(Gl[i - c0], Bl[i - c0]):
+            v = gc + bc * xi
             if v < best:
                 best = v
         xn = xi + th * best
         if xn < 0.0:
             xn = 0.0
-            best = -xi / th
-        u[i] = best
-        x[i + 1] = xn
+        on = xn >= Kl[i + 1]
+        if on:
+            xn = Kl[i + 1]
+        xl[i + 1] = xn
         xi = xn
-    return x, u
+        i += 1
+    # stretches that rode on K keep x = K (already in the copy); write back the sequential values
+    out = np.array(xl)
+    return out
 
 
 # ------------------------------------------------------------------------------------- path building
