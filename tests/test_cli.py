@@ -570,8 +570,8 @@ def test_calibrate_print_subprocess():
     assert r.stdout.count("zero_deg = 0.000") == 3 and "[axes.tilt]" in r.stdout
 
 
-def test_calibrate_without_file_needs_config(tmp_path, capsys):
-    os.chdir(tmp_path)   # no ./config/gimbal.toml here: built-in defaults
+def test_calibrate_without_file_needs_config(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)   # no ./config/gimbal.toml here: built-in defaults
     assert cli.main(["--port", VPORT, "calibrate", "--yes"]) == 3
     assert "--print" in capsys.readouterr().err
 
@@ -841,3 +841,35 @@ def test_fault_during_playback_exit_5_and_partial_record(traj_file, tmp_path, mo
     assert last.startswith("gimbalctl: servo fault:") and "tilt" in last and "Overload" in last
     assert "gimbalctl reboot tilt" in last
     assert rec.is_file() and 40 <= len(rec.read_text().splitlines())
+
+
+@pytest.mark.pty
+def test_play_progress_redraws_on_a_terminal(traj_file):
+    """With stderr on a terminal the progress line is redrawn in place (carriage returns)."""
+    master, slave = os.openpty()
+    try:
+        env = dict(os.environ)
+        env.pop("GIMBALCTL_CONFIG", None)
+        env.pop("GIMBALCTL_PORT", None)
+        r = subprocess.run([sys.executable, "-m", "gimbalctl", "--port", VPORT, "play",
+                            str(traj_file)], stdout=subprocess.PIPE, stderr=slave, cwd=str(REPO),
+                           env=env, timeout=60)
+        os.close(slave)
+        slave = None
+        data = b""
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:      # EIO: the terminal's other side is closed and drained
+                break
+            if not chunk:
+                break
+            data += chunk
+    finally:
+        if slave is not None:
+            os.close(slave)
+        os.close(master)
+    assert r.returncode == 0
+    text = data.decode(errors="replace")
+    assert "\r[" in text and "segment 2/2" in text and "lock margin" in text
+    assert b"largest tracking error" in r.stdout
