@@ -31,13 +31,18 @@ def main(argv=None) -> int:
     clock = WallClock()
     try:
         if args.bus is not None or DEFAULT_BUS_TOML.exists():
-            bus = SimulatedBus.from_toml(args.bus, clock=clock)
+            path = args.bus if args.bus is not None else DEFAULT_BUS_TOML
+            specs = SimulatedBus.specs_from_toml(path)
         else:
-            bus = SimulatedBus(None, clock=clock)
+            path = "defaults"
+            specs = [ServoSpec(1), ServoSpec(2), ServoSpec(3)]
         if args.baud is not None:
-            specs = [ServoSpec(id=s.id, model=s.model, position_ticks=s.read_item("Present Position"),
-                               baud=args.baud) for s in bus.servos]
+            for spec in specs:
+                spec.baud = args.baud
+        try:
             bus = SimulatedBus(specs, clock=clock)
+        except (ValueError, KeyError) as e:
+            raise ValueError(f"{path}: {e}") from None
     except (OSError, ValueError) as e:
         print(f"python -m sim: {e}", file=sys.stderr)
         return 2

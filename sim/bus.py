@@ -94,6 +94,16 @@ class SimulatedBus:
     def from_toml(cls, path=None, clock=None) -> "SimulatedBus":
         """Build a bus from a TOML description (format: config/sim_bus.toml)."""
         path = Path(path) if path is not None else DEFAULT_BUS_TOML
+        specs = cls.specs_from_toml(path)
+        try:
+            return cls(specs, clock=clock)
+        except (ValueError, KeyError) as err:
+            raise ValueError(f"{path}: {err}") from None
+
+    @staticmethod
+    def specs_from_toml(path) -> list[ServoSpec]:
+        """The ServoSpec list a bus file describes (ValueError naming file, entry and key)."""
+        path = Path(path)
         try:
             with path.open("rb") as f:
                 doc = tomllib.load(f)
@@ -119,10 +129,7 @@ class SimulatedBus:
                                    position_ticks=e.get("position_ticks", 2048),
                                    baud=int(e.get("baud", default_baud)),
                                    name=str(e.get("name", "")), items=dict(e.get("items", {}))))
-        try:
-            return cls(specs, clock=clock)
-        except ValueError as err:
-            raise ValueError(f"{path}: {err}") from None
+        return specs
 
     # ------------------------------------------------------------------ access
     @property
