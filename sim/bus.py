@@ -24,6 +24,7 @@ servos answer.  Dispatch follows the e-manual:
 
 from __future__ import annotations
 
+import threading
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,6 +87,9 @@ class SimulatedBus:
             if spec.name:
                 self.names[spec.id] = spec.name
         self.faults = FaultInjector(self)
+        #: held by PtyServer while it processes a packet; hold it to inspect or change servos
+        #: consistently while a server thread is running
+        self.lock = threading.RLock()
         self._parser = PacketParser()
         self.stats = {"rx_packets": 0, "rx_corrupt": 0, "tx_packets": 0}
 

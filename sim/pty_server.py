@@ -7,7 +7,8 @@ be opened like ``/dev/ttyUSB0``.  A background thread select()s on the master, h
 bytes to the bus and writes the replies back.
 
 The line baud is read from the slave's termios (what the client configured) unless a fixed
-``baud`` is given; servos at another baud do not answer.  With ``wire_time=True`` replies are
+``baud`` is given; servos at another baud do not answer.  The server holds ``bus.lock`` while
+it processes a packet; take it to inspect or change servos from another thread.  With ``wire_time=True`` replies are
 held back by the Return Delay Time and the byte time at that baud (10 bits per byte).
 """
 
@@ -44,7 +45,6 @@ class PtyServer:
         self.device_path = os.ttyname(self._slave)
         self._wake_r, self._wake_w = os.pipe()
         self._closed = False
-        self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._serve, name="sim-pty", daemon=True)
         self._thread.start()
 
@@ -85,7 +85,7 @@ class PtyServer:
             t_rx = time.monotonic()
             try:
                 baud = self.line_baud()
-                with self._lock:
+                with self.bus.lock:
                     replies = self.bus.process_timed(data, baud) if baud else []
             except Exception:  # never let a simulator bug kill the server
                 log.exception("simulated bus raised while processing %r", data)
