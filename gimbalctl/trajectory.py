@@ -47,8 +47,9 @@ __all__ = ["Waypoint", "SegmentReport", "Trajectory", "plan", "plan_move", "plan
 
 #: Relative tolerance on the output limit check (velocity and acceleration of every output sample).
 LIMIT_RTOL = 1e-6
-_MAX_ANGLE_STEP = math.radians(0.5)      # path samples: <= 0.5 deg of rotation apart
-_MAX_JOINT_STEP = math.radians(0.5)      # and <= 0.5 deg of any joint apart (refined near the pole)
+_MAX_ANGLE_STEP = math.radians(2.0)      # path samples: <= 2 deg of rotation apart
+_MAX_JOINT_STEP = math.radians(2.0)      # and <= 2 deg of any joint apart (refined near the pole)
+_MIDPOINT_TOL = 1e-5                     # rad: Hermite joint path vs exact IK at interval midpoints
 _MIN_INTERVALS = 4                       # per segment / piece between stops
 _DEFAULT_SAMPLE_DT = 0.01
 _BIG = 1e300                             # "no bound" that keeps 0 * bound finite
@@ -242,7 +243,8 @@ def _hermite_rows(s, q, m0, m1):
     return d2_0, d2_1
 
 
-def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> TimeParameterisation:
+def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None,
+         check_interior=True) -> TimeParameterisation:
     """Time-optimal parameterisation of a joint path along a fixed geometric path.
 
     s (N,) strictly increasing path parameter; q (N,D) joints at the nodes; m0, m1 (N-1,D) dq/ds at the
@@ -255,7 +257,49 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
     |(m1 + 2 h H''(1)) u + H''(1) x_i| <= amax (the joint accelerations at both ends of the interval),
     |m0| sqrt(x_i) <= vmax and |m1| sqrt(x_{i+1}) <= vmax. A backward pass computes the largest
     controllable x at each node in closed form; a forward pass takes the largest admissible u.
+
+    The constraint rows hold at the interval ends; with check_interior the velocity and acceleration
+    are also evaluated at 1/4, 1/2 and 3/4 of every interval, and intervals whose interior exceeds a
+    limit (by > 2e-7 relative) get that limit scaled down locally and the pass is redone (at most 4 times).
     """
+    n = len(s)
+    sv = np.ones(max(n - 1, 0))
+    sa = np.ones(max(n - 1, 0))
+    tp = _topp_once(s, q, m0, m1, max_velocity, max_accel, stop, x_cap, sv, sa)
+    if not check_interior or n < 2:
+        return tp
+    V = np.asarray(max_velocity, dtype=float)
+    A = np.asarray(max_accel, dtype=float)
+    for _ in range(4):
+        rv, ra = _interval_peaks(np.asarray(s, float), np.asarray(q, float), m0, m1, tp, V, A)
+        bad_v, bad_a = rv > 1 + 2e-7, ra > 1 + 2e-7
+        if not (bad_v.any() or bad_a.any()):
+            break
+        sv[bad_v] /= rv[bad_v] ** 3 * (1 + 2e-6)     # over-correct: the interior responds weakly
+        sa[bad_a] /= ra[bad_a] ** 3 * (1 + 2e-6)
+        tp = _topp_once(s, q, m0, m1, max_velocity, max_accel, stop, x_cap, sv, sa)
+    return tp
+
+
+def _interval_peaks(s, q, m0, m1, tp, V, A, probes=(0.25, 0.5, 0.75)):
+    """Largest |qdot|/vmax and |qddot|/amax (each (n-1,)) at interior points of every interval."""
+    h = np.diff(s)[:, None]
+    dq = q[1:] - q[:-1]
+    x0 = tp.x[:-1, None]
+    u = tp.u[:, None]
+    rv = np.zeros(len(h))
+    ra = np.zeros(len(h))
+    for t in probes:
+        xt = np.maximum(x0 + 2.0 * u * (t * h), 0.0)
+        d1 = (6 * t * t - 6 * t) * (-dq) / h + (3 * t * t - 4 * t + 1) * m0 + (3 * t * t - 2 * t) * m1
+        d2 = (12 * t - 6) * (-dq) / (h * h) + (6 * t - 4) / h * m0 + (6 * t - 2) / h * m1
+        rv = np.maximum(rv, (np.abs(d1) * np.sqrt(xt) / V).max(axis=1))
+        ra = np.maximum(ra, (np.abs(d2 * xt + d1 * u) / A).max(axis=1))
+    return rv, ra
+
+
+def _topp_once(s, q, m0, m1, max_velocity, max_accel, stop, x_cap, scale_v, scale_a):
+    """One reachability pass of :func:`topp`; scale_v, scale_a (n-1,) scale the limits per interval."""
     s = np.asarray(s, dtype=float)
     q = np.asarray(q, dtype=float)
     n = len(s)
@@ -272,8 +316,9 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
 
     # Node velocity bounds from the tangents on both sides.
     with np.errstate(divide="ignore"):
-        lim0 = np.min((V / np.abs(m0)) ** 2, axis=1)          # node i from the interval on its right
-        lim1 = np.min((V / np.abs(m1)) ** 2, axis=1)          # node i+1 from the interval on its left
+        Vi = V[None, :] * scale_v[:, None]
+        lim0 = np.min((Vi / np.abs(m0)) ** 2, axis=1)         # node i from the interval on its right
+        lim1 = np.min((Vi / np.abs(m1)) ** 2, axis=1)         # node i+1 from the interval on its left
     xmax = np.full(n, np.inf)
     xmax[:-1] = np.minimum(xmax[:-1], lim0)
     xmax[1:] = np.minimum(xmax[1:], lim1)
@@ -287,7 +332,7 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
     D = q.shape[1]
     e = np.concatenate([m0, m1 + two_h[:, None] * d2_1], axis=1)
     f = np.concatenate([d2_0, d2_1], axis=1)
-    Ar = np.concatenate([A, A])
+    Ar = np.concatenate([A, A])[None, :] * scale_a[:, None]
     tiny = 1e-12
     ae = np.abs(e)
     moving = ae > tiny
@@ -314,12 +359,9 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None) -> Tim
         r = np.where(pos, gamma * inv_c2, _BIG)
     static = np.minimum(np.minimum(xmax[:-1], xb), np.minimum(pair, nonneg))
     static = np.clip(static, 0.0, _BIG)                       # x = 0 is always admissible
-    # Backward pass on D merged rows: min(p_a K + r_a, p_b K + r_b) >= min(p) K + min(r) (K >= 0), a
-    # slightly conservative (never infeasible) controllable set that halves the loop work.
-    pm = np.minimum(p[:, :D], p[:, D:])
-    rm = np.minimum(r[:, :D], r[:, D:])
+    # Backward pass (controllable sets), then the greedy forward pass, both on the exact rows.
     S = np.concatenate([static, [xmax[-1]]])
-    K = _backward(S, pm, rm)
+    K = _backward(S, p, r)
     x = _forward(K, gamma, beta, two_h)
     x = np.minimum(np.maximum(x, 0.0), K)
     u = np.diff(x) / two_h
@@ -589,25 +631,43 @@ def _check_limits(max_velocity, max_accel):
 
 
 def _build_joint_path(path, kk, hh, kinematics, near):
-    """Evaluate, solve IK as a path, refine intervals whose joint step is too large. Returns quats, joints,
-    kk, hh."""
-    for _ in range(4):
+    """Evaluate, solve IK as a path, and refine until the joint path is accurate.
+
+    Intervals are bisected/subdivided while (a) any joint steps more than _MAX_JOINT_STEP or (b) the cubic
+    Hermite joint path (exact Jacobian tangents) misses the IK solution of the exact orientation at the
+    interval midpoint by more than _MIDPOINT_TOL rad (the cubic Hermite error peaks near the midpoint).
+    A jump that survives a 1e-7 gap in h is left alone: the IK had to switch branch there (joint limits);
+    it is bridged later by a joint-space line. Returns quats, joints, kk, hh.
+    """
+    for _ in range(8):
         quats = path.evaluate(kk, hh)
         joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
-        step = np.abs(np.diff(joints, axis=0)).max(axis=1) if len(joints) > 1 else np.zeros(0)
-        # the same segment only: a node at h == 1 of segment k and h == 0 of k+1 never both exist
-        bad = step > _MAX_JOINT_STEP * 1.0001
-        if not bad.any():
+        if len(joints) < 2:
             return quats, joints, kk, hh
-        # interval (i-1, i) gets reps[i] - 1 new nodes; a jump that survives a 1e-7 gap is left alone
-        # (the IK had to switch branch there: bridged later by a joint-space line)
         h_prev = np.where(kk[:-1] == kk[1:], hh[:-1], 0.0)
         gap = hh[1:] - h_prev
-        bad &= gap > 1e-7
-        if not bad.any():
-            return quats, joints, kk, hh
+        step = np.abs(np.diff(joints, axis=0)).max(axis=1)
+        splittable = gap > 1e-7
+        reps_iv = np.where(step > _MAX_JOINT_STEP * 1.0001,
+                           np.minimum(np.ceil(step / _MAX_JOINT_STEP), 400), 1).astype(int)
+        reps_iv[~splittable] = 1
+        if not (reps_iv > 1).any():
+            # midpoint accuracy of the Hermite joint path
+            hm = h_prev + 0.5 * gap
+            k2 = np.empty(2 * len(kk) - 1, dtype=kk.dtype)
+            h2 = np.empty(2 * len(kk) - 1)
+            k2[0::2], h2[0::2] = kk, hh
+            k2[1::2], h2[1::2] = kk[1:], hm
+            j2 = np.asarray(kinematics.inverse(path.evaluate(k2, h2), near=near), dtype=float).reshape(-1, 3)
+            _, m0, m1 = _parameter_and_tangents(path, kk, hh, quats, joints)
+            herm = 0.5 * (joints[:-1] + joints[1:]) + gap[:, None] * (m0 - m1) / 8.0
+            err = np.abs(herm - j2[1::2]).max(axis=1)
+            err = np.where(np.isfinite(err), err, np.inf)
+            reps_iv = np.where((err > _MIDPOINT_TOL) & splittable, 2, 1)
+            if not (reps_iv > 1).any():
+                return quats, joints, kk, hh
         reps = np.ones(len(kk), dtype=int)
-        reps[1:][bad] = np.minimum(np.ceil(step[bad] / _MAX_JOINT_STEP).astype(int), 400)
+        reps[1:] = reps_iv
         start = np.concatenate([[hh[0]], h_prev])          # the h each group starts from (exclusive)
         grp = np.repeat(np.arange(len(kk)), reps)
         first = np.cumsum(reps) - reps
@@ -617,8 +677,7 @@ def _build_joint_path(path, kk, hh, kinematics, near):
         kk = kk[grp]
     quats = path.evaluate(kk, hh)
     joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
-    log.debug("joint path refinement stopped after 4 rounds (largest step %.3f deg)",
-              math.degrees(float(np.abs(np.diff(joints, axis=0)).max())))
+    log.debug("joint path refinement stopped after 8 rounds")
     return quats, joints, kk, hh
 
 
@@ -925,6 +984,7 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
         worst = max(float(rv.max()), float(ra.max()))
         if worst <= 1.0 + LIMIT_RTOL:
             break
+        log.debug("plan: output peaks %s / %s x the limits", rv, ra)
         log.debug("plan: output sample at %.6f x the limits; replanning with reduced limits", worst)
         Vp = Vp / np.maximum(rv, 1.0) * (1 - 1e-6)
         Ap = Ap / np.maximum(ra, 1.0) * (1 - 1e-6)

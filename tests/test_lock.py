@@ -90,7 +90,8 @@ def test_one_degree_pass_warns_with_the_right_margin(caplog):
     for te in (t0, t1):
         assert math.degrees(float(KIN.lock_margin(tr.sample(te)))) == pytest.approx(15.0, abs=0.05)
     msg = str(rec[0].message)
-    assert "within 1.000 deg" in msg and f"[{t0:.3f} s .. {t1:.3f} s]" in msg and "pan 240.0" in msg
+    assert "within 1.000 deg" in msg and f"[{t0:.3f} s .. {t1:.3f} s]" in msg
+    assert f"pan {math.degrees(rates[0]):.1f}" in msg
     assert msg == rep.warn_message()
     assert any("within 1.000 deg" in r.getMessage() for r in caplog.records)
     reached(tr, wps)
