@@ -36,6 +36,7 @@ from .protocol import (
     INST_CLEAR, INST_FACTORY_RESET, INST_FAST_BULK_READ, INST_FAST_SYNC_READ, INST_PING,
     INST_READ, INST_REBOOT, INST_REG_WRITE, INST_SYNC_READ, INST_SYNC_WRITE, INST_WRITE,
     CorruptPacket, PacketParser, build_fast_status, build_status, build_status_fast,
+    build_status_u32,
 )
 from .servo import VirtualServo
 
@@ -348,9 +349,10 @@ class SimulatedBus:
             for s in listening:
                 if s.mem[7] == dev_id and s.mem[68]:
                     if position_only:  # Present Position: always readable, already advanced
-                        err, data = 0, s._present_position_bytes(now)
-                    else:
-                        err, data = s.read(addr, n, now)
+                        out.append((s, build_status_u32(dev_id, 0x80 if s.mem[70] else 0,
+                                                        s._present_position_int(now))))
+                        continue
+                    err, data = s.read(addr, n, now)
                     hes = s.mem[70]
                     out.append((s, build_status_fast(dev_id, (err | 0x80) if hes else err, data)))
 

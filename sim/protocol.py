@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 __all__ = [
     "CRC_TABLE", "crc16", "crc16_bytewise", "stuff", "destuff", "build_status", "build_fast_status", "build_status_fast",
+    "build_status_u32",
     "build_instruction", "PacketParser", "Packet", "CorruptPacket",
     "HEADER", "BROADCAST_ID", "MAX_ID",
     "INST_PING", "INST_READ", "INST_WRITE", "INST_REG_WRITE", "INST_ACTION",
@@ -183,6 +184,26 @@ def build_status_fast(dev_id: int, error: int, params: bytes) -> bytes:
     crc = crc16(params, pc[1]) if n else pc[1]
     pkt = _STATUS_CACHE[key] = pc[0] + params + bytes((crc & 0xFF, crc >> 8))
     return pkt
+
+
+_U32_PREFIX: dict = {}
+
+
+def build_status_u32(dev_id: int, error: int, value: int) -> bytes:
+    """Status packet carrying one 4-byte little-endian value (e.g. Present Position): the
+    same bytes as ``build_status(dev_id, error, value.to_bytes(4, "little", signed=...))``,
+    computed with two word-table steps after a cached header CRC."""
+    u = value & 0xFFFFFFFF
+    if (u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF:  # needs stuffing
+        return build_status(dev_id, error, u.to_bytes(4, "little"))
+    pc = _U32_PREFIX.get((dev_id, error))
+    if pc is None:
+        prefix = HEADER + bytes((dev_id, 8, 0, INST_STATUS, error))
+        c = crc16(prefix)
+        pc = _U32_PREFIX[(dev_id, error)] = (prefix, ((c & 0xFF) << 8) | (c >> 8))
+    w = _WORD_TABLE
+    st = w[w[pc[1] ^ (u & 0xFFFF)] ^ (u >> 16)]
+    return pc[0] + u.to_bytes(4, "little") + bytes((st >> 8, st & 0xFF))
 
 
 def build_fast_status(entries) -> bytes:

@@ -540,6 +540,20 @@ class VirtualServo:
             data = self._indirect_read(addr, data, now)
         return 0, data
 
+    def _present_position_int(self, t: float) -> int:
+        """Present Position at ``t`` (ticks, int), also stored in the table."""
+        segs = self._segs
+        i = len(segs) - 1
+        while i > 0 and segs[i][0] > t:
+            i -= 1
+        t0, p, v0, a = segs[i]
+        dt = t - t0
+        if dt > 0:
+            p += v0 * dt + 0.5 * a * dt * dt
+        pi = int(math.floor(p + 0.5))
+        _S32.pack_into(self.mem, A_PPOS, pi)
+        return pi
+
     def _present_position_bytes(self, t: float) -> bytes:
         """Present Position (132, 4 bytes) at ``t``, also stored in the table."""
         segs = self._segs
