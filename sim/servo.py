@@ -32,7 +32,7 @@ Firmware rules modelled (see /work/shared/reference/protocol2.md section 2):
 * Hardware Error Status with Shutdown: torque off, alert bit in every status packet, Torque
   Enable = 1 refused (Result Fail 0x01, an assumption) until Reboot.
 * Bus Watchdog, Realtime Tick, Moving / Moving Status, Reg Write / Action, Reboot,
-  Factory Reset, Clear (multi-turn), indirect data (reads).
+  Factory Reset, Clear (multi-turn), Indirect Address / Indirect Data (reads and writes).
 """
 
 from __future__ import annotations
@@ -587,6 +587,32 @@ class VirtualServo:
                 out[i] = self.mem[target]
         return bytes(out)
 
+    def _indirect_write(self, addr: int, data: bytes, now: float, via_shadow: bool) -> int:
+        """A write inside one Indirect Data block goes to the mapped target bytes: consecutive
+        targets form runs, each run must cover whole items (same checks as a direct write);
+        all runs are checked before any is applied."""
+        runs: list[list] = []
+        for i, b in enumerate(data):
+            a = addr + i
+            slot = 168 + 2 * (a - 224) if a < 252 else 578 + 2 * (a - 634)
+            target = _U16.unpack_from(self.mem, slot)[0]
+            if 224 <= target < 252 or 634 <= target < 662:
+                return ERR_ACCESS
+            if runs and runs[-1][0] + len(runs[-1][1]) == target:
+                runs[-1][1].append(b)
+            else:
+                runs.append([target, bytearray((b,))])
+        checked = []
+        for target, run in runs:
+            err, vals = self.check_write(target, bytes(run), via_shadow)
+            if err:
+                return err
+            checked.append(vals)
+        self.mem[addr:addr + len(data)] = data
+        for vals in checked:
+            self._apply(vals, now)
+        return 0
+
     def check_write(self, addr: int, data: bytes, via_shadow: bool = False):
         """Validate a write without applying it: ``(error_number, [(item, value), ...])``."""
         spec = self.spec
@@ -659,6 +685,9 @@ class VirtualServo:
         data = bytes(data)
         if addr == A_GPOS and len(data) == 4:
             return self._write_goal_position(data, now)
+        end = addr + len(data)
+        if (224 <= addr and end <= 252) or (634 <= addr and end <= 662):
+            return self._indirect_write(addr, data, now, via_shadow)
         err, vals = self.check_write(addr, data, via_shadow)
         if err:
             if addr <= A_GPOS and addr + len(data) >= A_GPOS + 4:

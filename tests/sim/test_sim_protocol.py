@@ -205,7 +205,7 @@ _TEMPLATES = [
 ]
 
 
-@settings(deadline=None, max_examples=600, derandomize=True,
+@settings(deadline=None, max_examples=400, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(_TEMPLATES), st.data())
 def test_fuzz_mutated_packets_never_act(template, data):

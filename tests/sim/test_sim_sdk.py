@@ -31,6 +31,16 @@ def _le4(v):
     return list((v & 0xFFFFFFFF).to_bytes(4, "little"))
 
 
+class PatientPortHandler(PortHandler):
+    """The stock PortHandler with 100 ms more in every reply window: on a loaded 2-core box a
+    pty round trip (server thread + SDK busy-wait sharing one GIL) can exceed the SDK's 34 ms.
+    Only the timeout arithmetic differs; reading, writing and parsing are the SDK's own."""
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802
+        super().setPacketTimeout(packet_length)
+        self.packet_timeout += 100.0
+
+
 @pytest.fixture(params=["inproc", pytest.param("pty", marks=pytest.mark.pty)])
 def rig(request):
     """(bus, open PortHandler, clock) over either transport."""
@@ -43,7 +53,7 @@ def rig(request):
         port.closePort()
     else:
         with PtyServer(bus) as srv:
-            port = PortHandler(srv.device_path)
+            port = PatientPortHandler(srv.device_path)
             assert port.openPort()
             yield bus, port, clock
             port.closePort()
@@ -125,7 +135,7 @@ def test_reg_write_action_reboot_factory_reset_clear(rig):
     # SDK quirk: a unicast Action's status is never read; over a pty it can arrive after the
     # next request's clearPort() and be taken as that request's reply (seen here as a read
     # returning 161 = the reply's CRC byte).  Let it land, then flush it.
-    time.sleep(0.02)
+    time.sleep(0.05)
     port.clearPort()
     assert ph.read1ByteTxRx(port, 1, 65) == (1, COMM_SUCCESS, 0)
     bus.faults.hardware_error(1, "overheating")
@@ -178,8 +188,9 @@ def test_faults_as_the_sdk_sees_them(rig):
     assert sr.isAvailable(2, 132, 4) is False  # the SDK fails the whole group
     bus.faults.reconnect(1)
     assert sr.txRxPacket() == COMM_SUCCESS
-    bus.faults.set_latency(0.050)  # beyond the SDK's ~34 ms window
+    bus.faults.set_latency(0.200)  # beyond the reply window
     assert ph.ping(port, 1)[1] == COMM_RX_TIMEOUT
+    time.sleep(0.2)  # let the late reply land (it is flushed by the next request)
     bus.faults.set_latency(0.005)
     assert ph.ping(port, 1)[1] == COMM_SUCCESS
     bus.faults.set_latency(0)

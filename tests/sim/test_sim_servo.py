@@ -408,6 +408,21 @@ def test_indirect_data_reads():
     assert err == 0 and data == (0x12345).to_bytes(4, "little") + b"\x00"
 
 
+def test_indirect_data_writes_reach_the_targets():
+    _, s, clock = _servo()
+    for k in range(4):
+        _w(s, f"Indirect Address {k + 1}", 116 + k)   # Goal Position
+    _w(s, "Indirect Address 5", 64)                   # Torque Enable
+    assert s.write(228, b"\x01") == 0 and s.read_item("Torque Enable") == 1
+    assert s.write(224, (3000).to_bytes(4, "little")) == 0
+    assert s.goal_history[-1][1] == 3000
+    assert s.write(224, (3000).to_bytes(2, "little")) == 0x05  # only half of Goal Position mapped
+    _w(s, "Indirect Address 6", 122)
+    assert s.write(229, b"\x00") == 0x07                       # Moving is read-only
+    clock.advance(5)
+    assert s.read_item("Present Position") == 3000
+
+
 def test_motion_is_a_function_of_time_not_of_polling():
     results = []
     for poll_dt in (0.001, 0.037, None):
