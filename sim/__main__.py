@@ -47,6 +47,8 @@ def main(argv=None) -> int:
         print(f"python -m sim: {e}", file=sys.stderr)
         return 2
 
+    for s in bus.servos:  # a server may run for hours: bound the goal histories
+        s.history_limit = 100_000
     stop = threading.Event()
 
     def _on_signal(signum, frame):

@@ -203,6 +203,9 @@ class VirtualServo:
         self._t = t
         self.goal_history: list[tuple[float, int]] = []
         self.rejected_goals: list[tuple[float, int, int]] = []
+        #: None = keep every entry; an int caps both histories (the oldest tenth is dropped
+        #: when exceeded) for long-running servers
+        self.history_limit: int | None = None
         self.stall_overload_s = 2.0
         self.boot_time_s = 0.0
         self.silent_until = -INF
@@ -693,6 +696,8 @@ class VirtualServo:
             if addr <= A_GPOS and addr + len(data) >= A_GPOS + 4:
                 o = A_GPOS - addr
                 self.rejected_goals.append((now, _S32.unpack(data[o:o + 4])[0], err))
+                if self.history_limit is not None and len(self.rejected_goals) > self.history_limit:
+                    del self.rejected_goals[:max(1, len(self.rejected_goals) // 10)]
             return err
         self._apply(vals, now)
         return 0
@@ -709,10 +714,16 @@ class VirtualServo:
                                        <= _S32.unpack_from(mem, A_MAXPOS)[0]):
             err = ERR_DATA_LIMIT
         if err:
-            self.rejected_goals.append((t, goal, err))
+            rej = self.rejected_goals
+            rej.append((t, goal, err))
+            if self.history_limit is not None and len(rej) > self.history_limit:
+                del rej[:max(1, len(rej) // 10)]
             return err
         mem[A_GPOS:A_GPOS + 4] = data
-        self.goal_history.append((t, goal))
+        hist = self.goal_history
+        hist.append((t, goal))
+        if self.history_limit is not None and len(hist) > self.history_limit:
+            del hist[:max(1, len(hist) // 10)]
         if not mem[A_TORQUE]:
             if not (mem[A_DRIVE] & 0x08) or self._shutdown_latched():
                 return 0
@@ -759,6 +770,8 @@ class VirtualServo:
         if A_GPOS in wrote:
             goal = _S32.unpack_from(mem, A_GPOS)[0]
             self.goal_history.append((t, goal))
+            if self.history_limit is not None and len(self.goal_history) > self.history_limit:
+                del self.goal_history[:max(1, len(self.goal_history) // 10)]
             if not mem[A_TORQUE] and mem[A_DRIVE] & 0x08 and not self._shutdown_latched():
                 self._torque_on(t)
                 _S32.pack_into(mem, A_GPOS, goal)

@@ -436,3 +436,13 @@ def test_motion_is_a_function_of_time_not_of_polling():
         clock.sleep_until(0.9)
         results.append(s.read_item("Present Position"))
     assert len(set(results)) == 1
+
+
+def test_history_limit_bounds_memory():
+    _, s, _ = _servo()
+    s.history_limit = 100
+    for k in range(1000):
+        _w(s, "Goal Position", k % 4096)
+        _w(s, "Goal Position", 5000)  # rejected
+    assert 90 <= len(s.goal_history) <= 100 and s.goal_history[-1][1] == 999
+    assert 90 <= len(s.rejected_goals) <= 100
