@@ -382,7 +382,10 @@ class ServoBus:
     # -- connect and configure ---------------------------------------------------------------------
     def connect(self) -> None:
         """Ping each configured id, check its model number, and (unless configure=False) configure it."""
+        saved = self.retries
         for ax in self.axes:
+            # Connecting is not time-critical: a little more patience than in the cycle.
+            self.retries = max(saved, 4)
             try:
                 model = self.ping(ax.id)
             except CommTimeoutError as exc:
@@ -390,6 +393,8 @@ class ServoBus:
                     f"axis {ax.name!r}: servo id {ax.id} does not answer on {self.port_name} at "
                     f"{self.baud} bps; check power, wiring, id and baud rate (`gimbalctl scan` lists "
                     f"what answers)") from exc
+            finally:
+                self.retries = saved
             expected = MODELS[ax.model].model_number
             if model != expected:
                 found = next((m.name for m in MODELS.values() if m.model_number == model), "unknown model")

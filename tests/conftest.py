@@ -76,7 +76,8 @@ class BusUnderTest:
     wait: Callable[[float], None]  # let dt_s pass (simulated or wall)
 
 
-@pytest.fixture(params=["sim", "pty", pytest.param("hw", marks=pytest.mark.hardware)])
+@pytest.fixture(params=["sim", pytest.param("pty", marks=pytest.mark.pty),
+                        pytest.param("hw", marks=pytest.mark.hardware)])
 def transport_bus(request, gimbal_config):
     from gimbalctl.bus import ServoBus
 

@@ -83,6 +83,7 @@ def test_sim_scheme_builds_gimbal_from_config(gimbal_config):
         op.close()
 
 
+@pytest.mark.pty
 def test_latency_timer_warning(monkeypatch, pty_sim, gimbal_config):
     path, _ = pty_sim
     monkeypatch.setattr(ports, "usb_latency_timer_ms", lambda dev: 16)
@@ -270,3 +271,55 @@ def test_goal_rounding_at_a_half_tick_limit(tmp_path):
         assert b.servo_rad_within_limits(servo).all()
         beyond = np.radians([0.0, lo_deg - 0.2, 0.0])
         assert not b.servo_rad_within_limits(beyond)[k]
+
+
+def test_exception_inside_the_sdk_does_not_leave_the_port_busy(gimbal_config, monkeypatch):
+    """dynamixel-sdk sets is_using in txPacket; an exception before rxPacket would leave it set for ever."""
+    with ServoBus(gimbal_config, port="sim://?clock=virtual") as b:
+        real = b.handler.writePort
+        calls = {"n": 0}
+
+        def flaky(packet):
+            calls["n"] += 1
+            if calls["n"] == 1:
+                raise OSError("USB adapter unplugged (simulated)")
+            return real(packet)
+
+        monkeypatch.setattr(b.handler, "writePort", flaky)
+        with pytest.raises(CommError, match=r"dynamixel-sdk raised OSError: USB adapter unplugged") as info:
+            b.ping(1)
+        assert isinstance(info.value.__cause__, OSError)
+        assert b.handler.is_using is False
+        assert b.ping(1) == 1020          # not COMM_PORT_BUSY
+
+        def interrupted(packet):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(b.handler, "writePort", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            b.read_state()
+        assert b.handler.is_using is False
+        monkeypatch.setattr(b.handler, "writePort", real)
+        b.read_state()
+
+
+def test_packet_timeout_is_the_chosen_margin_not_34_ms(gimbal_config):
+    with ServoBus(gimbal_config, port="sim://?clock=virtual", packet_timeout_ms=2.0) as b:
+        h = b.handler
+        h.setPacketTimeout(15)
+        assert h.packet_timeout == pytest.approx(h.tx_time_per_byte * 15 + 2.0)
+        b.sim_bus.faults.disconnect(1)
+        t0 = time.monotonic()
+        with pytest.raises(CommTimeoutError):
+            b.read(1, "Model Number")
+        assert time.monotonic() - t0 < 3 * 0.034   # three attempts, each far below the SDK's 34 ms
+
+
+def test_sim_is_imported_only_for_the_sim_scheme():
+    import subprocess
+    import sys
+
+    code = ("import sys, gimbalctl.controller, gimbalctl.ports, gimbalctl.bus; "
+            "assert not any(m == 'sim' or m.startswith('sim.') for m in sys.modules), 'sim imported'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

@@ -150,6 +150,7 @@ def test_close_hold_or_release(virtual_config):
     assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [0, 0, 0]
 
 
+@pytest.mark.pty
 def test_pty_transport_move(pty_sim, gimbal_config):
     path, simbus = pty_sim
     cfg = gimbal_config.replace(port=path)
