@@ -167,8 +167,8 @@ def main(argv=None):
     for i in range(30):
         wps.append(T.Waypoint(E(rng.uniform(-170, 170), rng.uniform(-60, 60), rng.uniform(-45, 45)),
                               duration=2.0))
-    kin_cfg = GimbalKinematics(lower_rad=(-4 * math.pi, -math.radians(120), -math.inf),
-                               upper_rad=(4 * math.pi, math.radians(120), math.inf))
+    kin_cfg = GimbalKinematics(lower_rad=(-math.inf, -math.radians(120), -math.inf),
+                               upper_rad=(math.inf, math.radians(120), math.inf))
     vcfg = np.radians([240.0, 240.0, 240.0])
     acfg = np.radians([573.0, 573.0, 573.0])
     stages = {}
@@ -206,7 +206,7 @@ def main(argv=None):
         rv, ra = tr.limit_ratios()
         st = {k: statistics.median(d.get(k, 0.0) for d in stage_runs) * 1e3 for k in orig}
         print(f"60 s trajectory ({interp}, 31 waypoints, 2 s each): duration {tr.duration:.2f} s, "
-              f"{len(tr.times)} output samples at 100 Hz; plan() median {med * 1e3:.1f} ms "
+              f"{len(tr.times)} output samples at 100 Hz, {tr.path_nodes} path nodes; plan() median {med * 1e3:.1f} ms "
               f"(min {min(runs) * 1e3:.1f} ms; target < 50 ms: {'MET' if med < 0.05 else 'NOT MET'}); "
               f"stages: IK+path {st['_joint_path']:.1f} ms, TOPP (all runs) {st['topp']:.1f} ms, "
               f"output {st['_resample']:.1f} ms; peak |qdot|/vmax {rv.max():.6f}, |qddot|/amax {ra.max():.6f}; "
@@ -217,6 +217,8 @@ def main(argv=None):
     d = np.stack([12 * np.cos(4 * s), -3 * np.sin(3 * s), 0.5 + 0 * s], axis=1)
     t_core, t_min, _ = median_time(lambda: T.topp(s, q, d[:-1], d[1:], vcfg, acfg), args.repeat)
     print(f"TOPP core on a 6000-node path: median {t_core * 1e3:.1f} ms (min {t_min * 1e3:.1f} ms)")
+    import os
+    print(f"load average at the end: {os.getloadavg()[0]:.2f} (2 cores; timings scale with it)")
     return 0
 
 

@@ -8,11 +8,14 @@ Pipeline of :func:`plan`:
 1. **Geometric path.** Waypoint signs are canonicalised against the previous one (q and -q plan the same,
    every segment takes the short arc). "slerp": one slerp per segment, at rest at every waypoint.
    "smooth": squad through the waypoints (tangent continuous), not stopping at interior waypoints. The
-   path is parameterised by its cumulative rotation angle s (rad) and sampled at <= 0.5 deg per sample.
+   path is parameterised by s = segment index + local parameter h, first sampled at <= 2 deg per sample.
 2. **Joint path.** The samples go through ``kinematics.inverse(path, near=start_joints)`` (branch and turn
-   continuity). Intervals whose largest joint step exceeds 0.5 deg (near the pole) are subdivided and
-   re-solved, so the joint path q(s) is dense where it moves fast. q(s) between samples is the cubic
-   Hermite spline with finite-difference tangents; pieces meet with a stop where the path has a corner.
+   continuity). Intervals whose largest joint step exceeds 2 deg (near the pole), or where the cubic
+   Hermite joint path (tangents dq/ds = J^-1 omega, exact) misses the IK of the exact orientation at the
+   interval midpoint by more than 1e-5 rad, are subdivided and re-solved, so q(s) is dense where it
+   moves fast and accurate everywhere. Pieces meet with a stop where the joint path has a corner.
+   Where the IK must jump (joint limits force a branch switch) the jump is bridged by a straight
+   joint-space move, reported in ``lock.notes`` with the orientation deviation it costs.
 3. **Lock policy** (gimbalctl.lock): "avoid" replaces every stretch of path inside ``lock_warn_rad`` by a
    straight joint-space line from the keyhole entry to an exit solution in the same tilt sheet (so
    |tilt| stays <= 90 deg - threshold), and reports the largest orientation deviation it accepted.
@@ -107,6 +110,7 @@ class Trajectory:
     max_velocity: np.ndarray | None = None
     max_accel: np.ndarray | None = None
     interpolation: str = "slerp"
+    path_nodes: int = 0                    # nodes of the discretised path the timing was computed on
 
     @property
     def duration(self) -> float:
@@ -999,7 +1003,7 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
 
     traj = Trajectory(times=times, quats=quats_out, joints=pos, joint_velocities=vel,
                       joint_accelerations=acc, waypoint_times=wp_times, segments=reports,
-                      max_velocity=V, max_accel=A, interpolation=interpolation)
+                      max_velocity=V, max_accel=A, interpolation=interpolation, path_nodes=n)
     # lock analysis on the dense path nodes (exact velocities there) and the output grid
     _finish_lock(traj, kinematics, lock_warn_rad, on_lock, lock_report_extra,
                  dense=(node_t, joints, _node_velocities(tp, m0, m1, node_t, dwell_at) if n > 1 else None))
@@ -1092,7 +1096,7 @@ def _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors
         for k, _req in targets:
             a, b = seg_nodes[k]
             x_cap[a + 1:b] = caps[k] ** 2
-        best = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_cap)
+        best = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_cap, check_interior=False)
         done = True
         for k, req in targets:
             a, b = seg_nodes[k]
@@ -1102,7 +1106,8 @@ def _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors
                 caps[k] *= t / req
         if done:
             break
-    return best
+    # the final profile with the interior limit check (changes segment times by ~1e-6 relative at most)
+    return topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_cap)
 
 
 def _finish_lock(traj, kinematics, threshold, on_lock, extra, dense):

@@ -322,3 +322,36 @@ def test_plan_bad_limits_and_waypoints():
         plan([], KIN, V, A)
     with pytest.raises(ValueError, match=r"waypoint 1 \('bad'\).*not a rotation"):
         plan([wps[0], Waypoint(np.zeros(4), label="bad")], KIN, V, A)
+
+
+# ------------------------------------------------------------------------ the shipped trajectory files
+@pytest.mark.parametrize("name", ["tour.toml", "near_lock.toml", "pan_sweep.toml", "multiturn.toml",
+                                  "figure8.csv"])
+def test_shipped_trajectories_plan_within_the_default_gimbal(name):
+    from pathlib import Path
+
+    from gimbalctl.config import load_config
+    from gimbalctl.trajfile import load_trajectory
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = load_config(root / "config" / "gimbal.toml")
+    kin, vmax, amax = cfg.kinematics(), cfg.max_velocity_rad_s(), cfg.max_accel_rad_s2()
+    spec = load_trajectory(root / "config" / "trajectories" / name)
+    for policy in ("warn", "avoid"):
+        tr = quiet_plan(spec.waypoints, kin, vmax, amax, interpolation=spec.interpolation, on_lock=policy,
+                        lock_warn_rad=cfg.lock_warn_rad)
+        assert_within_limits(tr, vmax, amax)
+        assert np.all(kin.within_limits(tr.joints))
+        assert not tr.lock.notes                       # no IK jump needed on the default gimbal
+        if policy == "avoid":
+            assert tr.lock.min_margin_rad >= cfg.lock_warn_rad - 1e-9
+    if name == "near_lock.toml":
+        assert math.degrees(tr.lock.min_margin_rad) >= 14.6 - 1e-9 and tr.lock.avoided
+        with pytest.warns(GimbalLockWarning, match=r"within 3\.000 deg"):
+            plan(spec.waypoints, kin, vmax, amax, lock_warn_rad=cfg.lock_warn_rad)
+    if name == "multiturn.toml":
+        assert math.degrees(tr.joints[-1, 0]) == pytest.approx(630.0, abs=1e-6)
+        assert tr.segments[-1].planned_s == pytest.approx(3.0, abs=1e-3)
+    if name == "tour.toml":
+        assert tr.duration == pytest.approx(15.0, abs=1e-3)
+        assert not any(s.stretched for s in tr.segments)
