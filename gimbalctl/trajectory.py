@@ -19,13 +19,19 @@ Pipeline of :func:`plan`:
 3. **Lock policy** (gimbalctl.lock): "avoid" replaces every stretch of path inside ``lock_warn_rad`` by a
    straight joint-space line from the keyhole entry to an exit solution in the same tilt sheet (so
    |tilt| stays <= 90 deg - threshold), and reports the largest orientation deviation it accepted.
+   (The other IK branch "over the top" cannot keep the margin: the margin is a property of the
+   orientation, the same in both branches, and an exact joint path can only change tilt sheet by
+   passing exactly through the pole. With tilt limits past 90 deg the nearest-branch IK still goes
+   over the top by itself when the path passes through the pole, and "warn" keeps that exact path.)
 4. **Time parameterisation** (:func:`topp`): time-optimal along the path with |qdot_j| <= vmax_j and
    |qddot_j| <= amax_j, by reachability on the discretised path (the TOPP-RA formulation of
    gimbal-math.md section 10: a backward pass of controllable sdot^2 bounds, then a greedy forward pass;
    each step is a closed-form 2-variable problem, the constraint rows are the exact accelerations of
-   the Hermite joint path at both ends of each interval). Requested times are honoured when feasible
-   (slerp: the segment is slowed uniformly in time; smooth: a path-speed cap found by bisection) and
-   otherwise stretched to the minimum feasible time, as reported in ``Trajectory.segments``.
+   the Hermite joint path at both ends of each interval; the interior of every interval is checked at
+   1/4, 1/2, 3/4 and the limits tightened locally where it bulges). Requested times are honoured when
+   feasible (slerp: the segment, at rest at both ends, is slowed uniformly in time, which is exact;
+   smooth: a path-speed cap inside the segment, corrected from a few TOPP runs) and otherwise stretched
+   to the minimum feasible time, as reported in ``Trajectory.segments``.
 5. **Output** on a uniform time grid (spacing <= sample_dt) with joints, velocities and accelerations
    evaluated analytically from q(s) and s(t), verified against the limits (and replanned with slightly
    reduced limits if the discretisation let a sample exceed them by more than 1e-6 relative).
