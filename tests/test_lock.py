@@ -167,3 +167,21 @@ def test_analyse_windows_on_a_synthetic_plan():
     assert "within 1.000 deg" in rep.warn_message() and "threshold lock_warn_deg = 10 deg" in rep.warn_message()
     far = analyse(t, np.zeros((201, 3)), np.zeros((201, 3)), KIN, math.radians(10.0))
     assert far.windows == [] and not far.near_lock
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+
+@settings(deadline=None, max_examples=25, derandomize=True)
+@given(g=st.floats(0.05, 12.0), rho=st.floats(-100.0, -80.0), theta0=st.floats(40.0, 70.0),
+       theta1=st.floats(110.0, 140.0), smooth=st.booleans())
+def test_property_avoid_keeps_margin_and_limits(g, rho, theta0, theta1, smooth):
+    wps = [Waypoint(pass_quat(g, theta0, rho)), Waypoint(pass_quat(g, theta1, rho))]
+    tr = plan(wps, KIN, V, A, on_lock="avoid", lock_warn_rad=THRESH,
+              interpolation="smooth" if smooth else "slerp")
+    assert tr.lock.avoided
+    assert np.degrees(KIN.lock_margin(tr.joints)).min() >= 15.0 - 1e-9
+    assert np.all(np.abs(tr.joint_velocities) <= V * (1 + 1e-5))
+    assert np.all(np.abs(tr.joint_accelerations) <= A * (1 + 1e-5))
+    reached(tr, wps)

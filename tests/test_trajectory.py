@@ -355,3 +355,19 @@ def test_shipped_trajectories_plan_within_the_default_gimbal(name):
     if name == "tour.toml":
         assert tr.duration == pytest.approx(15.0, abs=1e-3)
         assert not any(s.stretched for s in tr.segments)
+
+
+@settings(deadline=None, max_examples=25, derandomize=True)
+@given(points=st.lists(euler, min_size=2, max_size=4), durations=st.lists(st.floats(0.05, 3.0), min_size=3,
+       max_size=3), interpolation=st.sampled_from(["slerp", "smooth"]))
+def test_property_requested_durations_honoured_or_stretched(points, durations, interpolation):
+    wps = [Waypoint(E(*points[0]))] + [Waypoint(E(*p), duration=d) for p, d in zip(points[1:], durations)]
+    tr = quiet_plan(wps, KIN_FREE, V, A, interpolation=interpolation)
+    assert_within_limits(tr, V, A)
+    for seg in tr.segments:
+        if seg.stretched:
+            assert seg.planned_s > seg.requested_s
+            assert seg.planned_s >= seg.min_feasible_s * (1 - 1e-6)
+        else:
+            assert seg.planned_s == pytest.approx(seg.requested_s, abs=1e-3)
+    assert np.diff(tr.waypoint_times) == pytest.approx([s.planned_s for s in tr.segments], abs=1e-9)
