@@ -1434,22 +1434,28 @@ def cmd_scan(args: argparse.Namespace) -> int:
 # Entry point
 # --------------------------------------------------------------------------------------------
 
-def _setup_logging(verbosity: int) -> None:
+def _setup_logging(verbosity: int) -> Callable[[], None]:
+    """Route gimbalctl's and sim's log records to stderr for this run; returns the undo function
+    (main() may run several times in one process, e.g. in tests)."""
     level = logging.WARNING if verbosity <= 0 else logging.INFO if verbosity == 1 else logging.DEBUG
     root = logging.getLogger()
-    # Replace only a handler we installed earlier (main() may be called several times in-process).
-    for h in list(root.handlers):
-        if getattr(h, "_gimbalctl_cli", False):
-            root.removeHandler(h)
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(_LogFormatter(verbose=verbosity > 0))
     handler.addFilter(_LogFilter(hold_errors=verbosity <= 0))
     _PENDING_ERRORS.clear()
     _RECENT.clear()
-    handler._gimbalctl_cli = True  # type: ignore[attr-defined]
     root.addHandler(handler)
-    logging.getLogger("gimbalctl").setLevel(level)
-    logging.getLogger("sim").setLevel(level)
+    loggers = [logging.getLogger("gimbalctl"), logging.getLogger("sim")]
+    saved = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(level)
+
+    def undo() -> None:
+        root.removeHandler(handler)
+        for lg, lvl in zip(loggers, saved):
+            lg.setLevel(lvl)
+
+    return undo
 
 
 def _flush_pending_errors(final_message: str) -> None:
@@ -1467,7 +1473,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help/--version exit 0, errors exit 2
         return int(exc.code) if isinstance(exc.code, int) else EXIT_USAGE
-    _setup_logging(args.verbose)
+    undo_logging = _setup_logging(args.verbose)
 
     with warnings.catch_warnings():
         warnings.simplefilter("always", GimbalLockWarning)
@@ -1501,6 +1507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return code
         finally:
             _flush_pending_errors("")
+            undo_logging()
 
 
 if __name__ == "__main__":  # pragma: no cover
