@@ -169,6 +169,7 @@ class _Ctx:
     max_err_deg: float = 0.0
     play_t: list = field(default_factory=list)
     play_q: list = field(default_factory=list)
+    play_j: list = field(default_factory=list)
     last_state: Any = None
     last_joints: Any = None
     last_vel: Any = None
@@ -444,6 +445,7 @@ class Gimbal:
         if record_play:
             ctx.play_t.append(t_traj)
             ctx.play_q.append(q_act)
+            ctx.play_j.append(np.asarray(joints, float))
         ctx.max_err_deg = max(ctx.max_err_deg, err_deg)
         if ctx.progress is not None:
             ctx.progress(PlaybackProgress(t_s=t_traj, duration_s=ctx.duration, phase=phase, cycle=ctx.cycles,
@@ -522,15 +524,23 @@ class Gimbal:
 
     # -- results -----------------------------------------------------------------------------------
     def _waypoint_errors(self, trajectory, ctx: _Ctx) -> list[float]:
-        """Per waypoint: the smallest orientation error reached near its time (window: up to halfway
-        to the neighbouring waypoints, at most 0.5 s either side; the last one includes settling)."""
+        """Per waypoint: how close the actual orientation came to it, in degrees.
+
+        The smaller of (a) the error of the actual joints interpolated linearly to the waypoint's time
+        between the two cycles around it (a waypoint passed at speed falls between samples: at 240 deg/s
+        a 10 ms sample grid alone would misjudge it by up to 1.2 deg), and (b) the smallest error over
+        the cycles near it (up to halfway to the neighbouring waypoints, at most 0.5 s either side; the
+        last waypoint's window includes settling), for a servo that arrives slightly late.
+        """
         wt = np.asarray(getattr(trajectory, "waypoint_times", [0.0, trajectory.duration]), float)
         if not ctx.play_t:
             return []
         t = np.asarray(ctx.play_t)
         q = np.asarray(ctx.play_q)
+        j = np.asarray(ctx.play_j)
         out = []
         for i, tw in enumerate(wt):
+            qw = trajectory.sample_quat(float(tw))
             before = 0.5 * (tw - wt[i - 1]) if i > 0 else ctx.period
             after = 0.5 * (wt[i + 1] - tw) if i + 1 < len(wt) else np.inf
             lo, hi = tw - min(before, 0.5) - 1e-9, tw + min(after, 0.5) + 1e-9
@@ -539,8 +549,11 @@ class Gimbal:
             m = (t >= lo) & (t <= hi)
             if not m.any():
                 m = np.abs(t - tw) == np.min(np.abs(t - tw))
-            qw = trajectory.sample_quat(float(tw))
-            out.append(float(np.degrees(np.min(quat_angle(q[m], qw)))))
+            best = float(np.min(quat_angle(q[m], qw)))
+            if t[0] <= tw <= t[-1] and len(t) > 1:
+                j_at = np.array([np.interp(tw, t, j[:, a]) for a in range(3)])
+                best = min(best, float(quat_angle(self.kinematics.forward(j_at), qw)))
+            out.append(math.degrees(best))
         return out
 
     @staticmethod

@@ -215,3 +215,29 @@ def test_read_only_connection_leaves_torque_alone(virtual_config):
     # never configured: torque was not switched on, and close() did not touch it either
     assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [0, 0, 0]
     assert all(not simbus.servo(i).goal_history for i in (1, 2, 3))
+
+
+@pytest.mark.parametrize("name", ["tour.toml", "near_lock.toml", "pan_sweep.toml", "multiturn.toml",
+                                  "figure8.csv"])
+def test_shipped_trajectories_play_within_0_2_deg(sim_gimbal, name):
+    """Each shipped trajectory file, planned from the present joints and played on simulated time."""
+    import warnings
+    from pathlib import Path
+
+    trajectory = pytest.importorskip("gimbalctl.trajectory")
+    trajfile = pytest.importorskip("gimbalctl.trajfile")
+    path = Path(__file__).resolve().parent.parent / "config" / "trajectories" / name
+    if not path.exists():
+        pytest.skip(f"{name} not shipped")
+    spec = trajfile.load_trajectory(path)
+    g = sim_gimbal
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")       # near_lock warns by design
+        traj = trajectory.plan(spec.waypoints, g.kinematics, g.config.max_velocity_rad_s(),
+                               g.config.max_accel_rad_s2(), start_joints=g.joints(),
+                               interpolation=spec.interpolation, lock_warn_rad=g.config.lock_warn_rad)
+    res = g.execute(traj)
+    assert len(res.waypoint_errors_deg) == len(spec.waypoints)
+    assert max(res.waypoint_errors_deg) < 0.2, res.waypoint_errors_deg
+    assert res.overruns == 0
+    goals_within_limits(g)
