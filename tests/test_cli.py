@@ -873,3 +873,28 @@ def test_play_progress_redraws_on_a_terminal(traj_file):
     text = data.decode(errors="replace")
     assert "\r[" in text and "segment 2/2" in text and "lock margin" in text
     assert b"largest tracking error" in r.stdout
+
+
+def test_update_zero_deg_round_trips_any_value():
+    """Property: whatever the zeros, the edited file parses and holds them (to 1e-3 deg), and
+    nothing but the three zero_deg lines changes."""
+    import tomllib
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    text = (REPO / "config" / "gimbal.toml").read_text()
+    angle = st.floats(min_value=-1000, max_value=1000, allow_nan=False, allow_infinity=False)
+
+    @settings(deadline=None, max_examples=60, derandomize=True)
+    @given(angle, angle, angle)
+    def check(pan, tilt, roll):
+        zeros = {"pan": pan, "tilt": tilt, "roll": roll}
+        new = cli.update_zero_deg(text, zeros)
+        axes = tomllib.loads(new)["axes"]
+        for a, v in zeros.items():
+            assert axes[a]["zero_deg"] == pytest.approx(v, abs=5e-4)
+        diff = [b for a, b in zip(text.splitlines(), new.splitlines()) if a != b]
+        assert len(new.splitlines()) == len(text.splitlines()) and len(diff) <= 3
+
+    check()
