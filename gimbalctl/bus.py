@@ -442,6 +442,11 @@ class ServoBus:
         """Configure one axis: torque off, EEPROM items, profile; read back; optionally torque on."""
         ax = self._axis(axis)
         self.raise_if_hardware_error(ax.id)
+        homing = self.read(ax.id, "Homing Offset")
+        if homing:
+            log.warning("axis %r (servo id %d): Homing Offset is %d ticks; gimbalctl expects 0 and keeps "
+                        "the zero in zero_deg (positions are shifted by %.2f deg)", ax.name, ax.id, homing,
+                        homing * 360.0 / TICKS_PER_TURN)
         spec = MODELS[ax.model]
         lo, hi = ax.servo_limits_ticks()
         pv = min(int(round(ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)), spec.velocity_limit_units)

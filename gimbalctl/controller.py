@@ -25,7 +25,11 @@ speed and acceleration bounded) brings the gimbal from wherever it is to the fir
 a short settle phase holds the final goal until the error is below ``settle_tol_deg`` (at most
 ``settle_s``). On KeyboardInterrupt or any fault: the healthy axes decelerate from their present
 velocity within the acceleration limits and hold, a faulted axis holds where it is, the record (if
-asked) is saved, and the exception is re-raised.
+asked) is saved, and the exception is re-raised. While streaming, "present velocity" is the commanded
+one (the last goal step / period), continued from the last goal sent: Present Velocity of a servo
+following 10 ms goal steps is jumpy, and starting from the present position (one look-ahead step
+behind) would jerk the axis backwards. The stop is open loop (sync writes only), so it also works when
+a servo has stopped answering.
 
 Safety: every goal is checked before anything moves (the whole trajectory, the pre-move and each stop
 sample against the joint limits and the servo-space tick limits); a target that would need a goal
