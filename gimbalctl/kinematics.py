@@ -177,6 +177,13 @@ class GimbalKinematics:
         tilt = j[..., 1]
         return np.abs(np.mod(tilt, np.pi) - 0.5 * np.pi)
 
+    def jacobian(self, joints) -> np.ndarray:
+        """World-frame Jacobian ``(..., 3, 3)``: omega = J @ joint_rates, columns = the pan, tilt and
+        roll axes in the world frame (gimbal-math.md section 5); det J = -cos(tilt)."""
+        j = self._joints(joints)
+        flat = j.reshape(-1, 3)
+        return self._jacobian(flat).reshape(j.shape[:-1] + (3, 3))
+
     # ----------------------------------------------------------------------------------------
     # forward
     # ----------------------------------------------------------------------------------------

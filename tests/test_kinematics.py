@@ -496,3 +496,20 @@ def test_q_and_minus_q_give_bit_identical_joints(kin, rots):
     np.testing.assert_array_equal(kin.inverse(q, near=near), kin.inverse(-q, near=near))
     for qq in q[:50]:
         np.testing.assert_array_equal(kin.inverse(qq, near=near), kin.inverse(-qq, near=near))
+
+
+def test_jacobian_matches_numerical_derivative(kin):
+    rng = np.random.default_rng(8)
+    joints = rng.uniform(-3, 3, size=(50, 3))
+    jac = kin.jacobian(joints)
+    assert jac.shape == (50, 3, 3)
+    np.testing.assert_allclose(np.linalg.det(jac), -np.cos(joints[:, 1]), atol=1e-14)
+    h = 1e-6
+    q0 = kin.forward(joints)
+    for k in range(3):
+        dj = joints.copy()
+        dj[:, k] += h
+        # world-frame angular velocity: 2 * vec(dq * conj(q)) / h
+        dq = rt.quat_multiply(kin.forward(dj), rt.quat_conjugate(q0))
+        omega = 2.0 * dq[:, 1:] * np.sign(dq[:, :1]) / h
+        np.testing.assert_allclose(omega, jac[:, :, k], atol=1e-5)
