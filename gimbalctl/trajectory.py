@@ -254,7 +254,7 @@ def _hermite_rows(s, q, m0, m1):
 
 
 def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None,
-         check_interior=True) -> TimeParameterisation:
+         check_interior=True, interior_fix="auto") -> TimeParameterisation:
     """Time-optimal parameterisation of a joint path along a fixed geometric path.
 
     s (N,) strictly increasing path parameter; q (N,D) joints at the nodes; m0, m1 (N-1,D) dq/ds at the
@@ -269,8 +269,11 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None,
     controllable x at each node in closed form; a forward pass takes the largest admissible u.
 
     The constraint rows hold at the interval ends; with check_interior the velocity and acceleration
-    are also evaluated at 1/4, 1/2 and 3/4 of every interval, and intervals whose interior exceeds a
-    limit (by > 2e-7 relative) get that limit scaled down locally and the pass is redone (at most 4 times).
+    are also evaluated at 1/4, 1/2 and 3/4 of every interval. Where an interior exceeds a limit (by more
+    than 2e-7 relative): interior_fix "scale" slows each rest-to-rest piece uniformly in time by the
+    factor that brings its worst interval back (exact: velocities scale by 1/f, accelerations by
+    1/f^2; no re-solve); "tighten" scales that limit down locally and re-solves (at most 4 times, keeps
+    the timing elsewhere); "auto" scales when the excess is below 0.2 % and tightens otherwise.
     """
     n = len(s)
     sv = np.ones(max(n - 1, 0))
@@ -280,15 +283,39 @@ def topp(s, q, m0, m1, max_velocity, max_accel, *, stop=None, x_cap=None,
         return tp
     V = np.asarray(max_velocity, dtype=float)
     A = np.asarray(max_accel, dtype=float)
-    for _ in range(4):
-        rv, ra = _interval_peaks(np.asarray(s, float), np.asarray(q, float), m0, m1, tp, V, A)
+    s_arr, q_arr = np.asarray(s, float), np.asarray(q, float)
+    for _ in range(5):
+        rv, ra = _interval_peaks(s_arr, q_arr, m0, m1, tp, V, A)
         bad_v, bad_a = rv > 1 + 2e-7, ra > 1 + 2e-7
         if not (bad_v.any() or bad_a.any()):
             break
+        excess = max(float(rv.max()), float(ra.max()))
+        if interior_fix == "scale" or (interior_fix == "auto" and excess <= 1.002):
+            return _scale_rest_pieces(tp, np.maximum(rv, np.sqrt(ra)))
         sv[bad_v] /= rv[bad_v] ** 3 * (1 + 2e-6)     # over-correct: the interior responds weakly
         sa[bad_a] /= ra[bad_a] ** 3 * (1 + 2e-6)
         tp = _topp_once(s, q, m0, m1, max_velocity, max_accel, stop, x_cap, sv, sa)
     return tp
+
+
+def _scale_rest_pieces(tp, need):
+    """Slow each stretch between rest nodes (x = 0) uniformly in time by max(1, need over it) (1 + 1e-7)."""
+    x, u, dt = tp.x.copy(), tp.u.copy(), tp.dt.copy()
+    rest = np.flatnonzero(x == 0.0)
+    if rest[0] != 0:
+        rest = np.concatenate([[0], rest])
+    if rest[-1] != len(x) - 1:
+        rest = np.concatenate([rest, [len(x) - 1]])
+    for a, b in zip(rest[:-1], rest[1:]):
+        if b <= a:
+            continue
+        f = float(need[a:b].max())
+        if f > 1.0:
+            f *= 1 + 1e-7
+            x[a + 1:b] /= f * f
+            u[a:b] /= f * f
+            dt[a:b] *= f
+    return TimeParameterisation(x, u, dt, np.concatenate([[0.0], np.cumsum(dt)]))
 
 
 def _interval_peaks(s, q, m0, m1, tp, V, A, probes=(0.25, 0.5, 0.75)):
@@ -1112,8 +1139,8 @@ def _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors
                 caps[k] *= t / req
         if done:
             break
-    # the final profile with the interior limit check (changes segment times by ~1e-6 relative at most)
-    return topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_cap)
+    # the final profile with the interior limit check, fixed locally so the segment times stay put
+    return topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_cap, interior_fix="tighten")
 
 
 def _finish_lock(traj, kinematics, threshold, on_lock, extra, dense):
