@@ -511,31 +511,6 @@ def _forward(K, G, B, two_h):
 
 
 # ------------------------------------------------------------------------------------- path building
-def _finite_difference_tangents(s, q, stop):
-    """Hermite tangents (m0, m1) per interval: 3-point non-uniform differences inside each piece, pieces
-    being split at the stop nodes (corners are allowed there)."""
-    n = len(s)
-    m0 = np.empty((n - 1, q.shape[1]))
-    m1 = np.empty_like(m0)
-    cuts = np.flatnonzero(stop)
-    cuts = np.unique(np.concatenate([[0], cuts, [n - 1]]))
-    for a, b in zip(cuts[:-1], cuts[1:]):
-        ss, qq = s[a:b + 1], q[a:b + 1]
-        hh = np.diff(ss)[:, None]
-        dq = np.diff(qq, axis=0) / hh
-        if len(hh) == 1:
-            d = np.vstack([dq, dq])
-        else:
-            h0, h1 = hh[:-1], hh[1:]
-            d = np.empty_like(qq)
-            d[1:-1] = (h1 * dq[:-1] + h0 * dq[1:]) / (h0 + h1)
-            d[0] = 2 * dq[0] - d[1]  # quadratic end condition
-            d[-1] = 2 * dq[-1] - d[-2]
-        m0[a:b] = d[:-1]
-        m1[a:b] = d[1:]
-    return m0, m1
-
-
 def _joint_rates_from_omega(joints, omega):
     """Solve omega = J(q) qdot for qdot (N,3); J columns: pan axis e_z, tilt axis Rz(pan) e_y, roll axis
     Rz(pan) Ry(tilt) e_x (gimbal-math.md section 5). Rows with |cos tilt| < 1e-9 return NaN."""
@@ -646,11 +621,6 @@ def _initial_samples(path: _Path, moving):
     if not ks:
         return np.zeros(0, dtype=int), np.zeros(0), wp_nodes
     return np.concatenate(ks), np.concatenate(hs), wp_nodes
-
-
-def _segment_of_nodes(kk, hh):
-    """A node with h == 1 belongs to the end of segment k (== start of k+1): fine for evaluation."""
-    return kk, hh
 
 
 # ------------------------------------------------------------------------------------------- planning
@@ -1005,7 +975,6 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
 
     # --- timing
     tt0 = wps[0].t if wps[0].t is not None else 0.0
-    requested = [None] * (M - 1)
     # interval index ranges of the segments
     seg_nodes = [(wp_idx[k], wp_idx[k + 1]) for k in range(M - 1)]
     Vp, Ap = V.copy(), A.copy()
@@ -1039,12 +1008,13 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
                       max_velocity=V, max_accel=A, interpolation=interpolation, path_nodes=n)
     # lock analysis on the dense path nodes (exact velocities there) and the output grid
     _finish_lock(traj, kinematics, lock_warn_rad, on_lock, lock_report_extra,
-                 dense=(node_t, joints, _node_velocities(tp, m0, m1, node_t, dwell_at) if n > 1 else None))
+                 dense=(node_t, joints, _node_velocities(tp, m0, m1) if n > 1 else None))
     return traj
 
 
-def _node_velocities(tp, m0, m1, node_t, dwell_at):
-    n = len(tp.x)
+def _node_velocities(tp, m0, m1):
+    """Joint velocities (n,3) at the path nodes: dq/ds * sdot (the outgoing tangent; the last node's
+    incoming one)."""
     d = np.vstack([m0, m1[-1:]])
     return d * np.sqrt(tp.x)[:, None]
 
@@ -1056,7 +1026,6 @@ def _apply_requested_times(wps, tt0, seg_nodes, min_t, tp, s, joints, m0, m1, V,
     dwell_at: dict[int, float] = {}
     factors = [1.0] * len(seg_nodes)
     planned_clock = 0.0             # planned time of the previous waypoint (slerp: sequential)
-    caps = None
     for k, (a, b) in enumerate(seg_nodes):
         w = wps[k + 1]
         if w.duration is not None:
@@ -1089,8 +1058,6 @@ def _apply_requested_times(wps, tt0, seg_nodes, min_t, tp, s, joints, m0, m1, V,
     for k, (a, b) in enumerate(seg_nodes):
         if moving[k]:
             reports[k].planned_s = float(tp.node_times[b] - tp.node_times[a])
-            if reports[k].requested_s is not None and not reports[k].stretched:
-                pass
     return tp, dwell_at, reports
 
 
