@@ -487,18 +487,40 @@ class ServoBus:
         return max(1, min(32767, int(round(ax.max_accel_dps2 / PROFILE_ACCEL_UNIT_DPS2))))
 
     def _torque_on_at_present(self, ax) -> None:
-        # A goal of the present position first, so nothing jumps when torque comes on.
+        """Torque on with a goal of the present position, so nothing jumps.
+
+        A servo found outside its limits (moved by hand with torque off) gets the nearest limit as goal,
+        approached with the configured acceleration (not the streaming profile's instant one), waited
+        for (bounded), then the streaming profile is restored.
+        """
         present = self.read(ax.id, "Present Position")
         lo, hi = ax.servo_limits_ticks()
         goal = int(np.clip(present, lo, hi))
-        if goal != present:
-            log.warning("axis %r: present position %d ticks outside the limits %d ... %d; first goal %d",
-                        ax.name, present, lo, hi, goal)
+        outside = goal != present
+        if outside:
+            log.warning("axis %r (servo id %d): present position %d ticks is outside the limits %d ... %d; "
+                        "moving it to %d with the configured acceleration", ax.name, ax.id, present, lo, hi,
+                        goal)
+            self.write(ax.id, "Profile Acceleration",
+                       max(1, min(32767, int(round(ax.max_accel_dps2 / PROFILE_ACCEL_UNIT_DPS2)))))
         self.write(ax.id, "Goal Position", goal)
         self.write(ax.id, "Torque Enable", 1)
         if self.read(ax.id, "Torque Enable") != 1:
             raise CommError(f"axis {ax.name!r} (servo id {ax.id}): Torque Enable reads back 0 after "
                             f"writing 1")
+        if not outside:
+            return
+        self.write(ax.id, "Goal Position", goal)
+        dist_deg = abs(goal - present) * 360.0 / TICKS_PER_TURN
+        budget_s = 1.0 + dist_deg / ax.max_velocity_dps + ax.max_velocity_dps / ax.max_accel_dps2
+        clock = self.clock
+        t_end = clock.now() + budget_s
+        while abs(self.read(ax.id, "Present Position") - goal) > 2:
+            if clock.now() > t_end:
+                log.warning("axis %r: did not reach %d ticks within %.1f s", ax.name, goal, budget_s)
+                break
+            clock.sleep(0.01)
+        self.write(ax.id, "Profile Acceleration", self.profile_acceleration_units(ax))
 
     def _setup_indirect(self, ax) -> bool:
         """Map Indirect Address 1..11 onto HES + present current/velocity/position; True if it reads back."""

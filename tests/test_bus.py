@@ -323,3 +323,21 @@ def test_sim_is_imported_only_for_the_sim_scheme():
             "assert not any(m == 'sim' or m.startswith('sim.') for m in sys.modules), 'sim imported'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_servo_found_outside_its_limits_is_brought_to_the_limit_gently(tmp_path, gimbal_config, caplog):
+    bus_file = tmp_path / "bus.toml"
+    start = 2048 + int(150 / 360 * 4096)                      # tilt at +150 deg; limit +120 deg
+    bus_file.write_text('[[servo]]\nid = 1\nmodel = "XM430-W350"\n\n'
+                        f'[[servo]]\nid = 2\nmodel = "XM430-W350"\nposition_ticks = {start}\n\n'
+                        '[[servo]]\nid = 3\nmodel = "XM430-W350"\n')
+    with caplog.at_level("WARNING", logger="gimbalctl.bus"):
+        with ServoBus(gimbal_config, port=f"sim://?bus={bus_file}&clock=virtual") as b:
+            lo, hi = gimbal_config.axes["tilt"].servo_limits_ticks()
+            assert abs(b.read(2, "Present Position") - hi) <= 2
+            assert b.read(2, "Profile Acceleration") == 0          # streaming profile restored
+            hist = b.sim_bus.servo(2).goal_history
+            assert all(lo <= g <= hi for _, g in hist)
+            # it took simulated time: 30 deg at 573 deg/s^2 (triangle) is >= 2 sqrt(30/573) = 0.46 s
+            assert b.clock.now() > 0.4
+    assert "outside the limits" in caplog.text
