@@ -89,6 +89,7 @@ class Cycle:
             self.sw.addParam(i, [0, 8, 0, 0])
             self.sr.addParam(i)
         self.k = 0
+        self.failures = 0
         self.on_cycle = on_cycle
 
     def run(self, n: int) -> list[float]:
@@ -105,9 +106,10 @@ class Cycle:
             t0 = perf()
             r1 = sw.txPacket()
             r2 = sr.txRxPacket()
-            out.append((perf() - t0) / 1000.0)
+            dt = (perf() - t0) / 1000.0
             if r1 != COMM_SUCCESS or r2 != COMM_SUCCESS:
-                raise RuntimeError(f"cycle failed: sync write {r1}, sync read {r2}")
+                self.failures += 1  # a timeout (>= 34 ms): counted, and kept in the samples
+            out.append(dt)
         return out
 
 
@@ -165,6 +167,7 @@ def main(argv=None) -> int:
 
         for c in (canned, inproc, pty):  # warm-up
             c.run(200)
+            c.failures = 0
         res = {"canned": [], "inproc": [], "pty": []}
         per = max(1, args.cycles // args.rounds)
         for _ in range(args.rounds):
@@ -177,14 +180,20 @@ def main(argv=None) -> int:
         proc.wait(timeout=5)
 
     med = {k: _stats(v) for k, v in res.items()}
+    fails = {"canned": canned.failures, "inproc": inproc.failures, "pty": pty.failures}
     floor = med["canned"][0]
     print(f"3-servo Sync Write + Sync Read cycle via dynamixel-sdk "
           f"({len(res['canned'])} cycles each, {args.rounds} interleaved rounds, "
           f"python {sys.version.split()[0]}, {os.cpu_count()} cpus)")
-    print(f"{'transport':10s} {'median us':>10s} {'p99 us':>10s} {'x canned':>9s}")
+    try:
+        load = "load average %.2f %.2f %.2f" % os.getloadavg()
+    except OSError:
+        load = ""
+    print(load)
+    print(f"{'transport':10s} {'median us':>10s} {'p99 us':>10s} {'x canned':>9s} {'failed':>7s}")
     for k in ("canned", "inproc", "pty"):
         m, p = med[k]
-        print(f"{k:10s} {m:10.1f} {p:10.1f} {m / floor:9.2f}")
+        print(f"{k:10s} {m:10.1f} {p:10.1f} {m / floor:9.2f} {fails[k]:7d}")
     ok_in = med["inproc"][0] <= 1.5 * floor
     ok_pty = med["pty"][0] <= 300.0
     print(f"target inproc <= 1.5x canned: {'MET' if ok_in else 'NOT MET'} "

@@ -26,6 +26,10 @@ def main(argv=None) -> int:
     ap.add_argument("--baud", type=int, default=None, help="baud of every servo (bit/s)")
     ap.add_argument("--wire-time", action="store_true",
                     help="delay replies by Return Delay Time and byte time")
+    ap.add_argument("--spin-us", type=float, default=0.0,
+                    help="after each packet, busy-poll this many microseconds for the next one "
+                         "before sleeping in select (default 0; on a 2-core box it competes "
+                         "with the SDK's own busy wait)")
     args = ap.parse_args(argv)
 
     clock = WallClock()
@@ -56,7 +60,7 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
-    with PtyServer(bus, wire_time=args.wire_time) as srv:
+    with PtyServer(bus, wire_time=args.wire_time, spin_s=args.spin_us * 1e-6) as srv:
         print(srv.device_path, flush=True)
         desc = ", ".join(f"id {s.id} {s.model} @ {s.baud}" for s in bus.servos)
         print(f"serving {desc}; Ctrl-C to stop", file=sys.stderr, flush=True)

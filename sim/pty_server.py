@@ -35,8 +35,11 @@ for _name in dir(termios):
 class PtyServer:
     """``with PtyServer(bus) as srv: PortHandler(srv.device_path) ...``"""
 
-    def __init__(self, bus, baud: int | None = None, *, wire_time: bool = False) -> None:
+    def __init__(self, bus, baud: int | None = None, *, wire_time: bool = False,
+                 spin_s: float = 0.0) -> None:
         self.bus = bus
+        #: after each packet, poll this long for the next one before sleeping in select()
+        self.spin_s = spin_s
         self.fixed_baud = baud
         self.wire_time = wire_time
         self._master, self._slave = os.openpty()
@@ -67,6 +70,8 @@ class PtyServer:
     def _serve(self) -> None:
         master = self._master
         wake = self._wake_r
+        os.set_blocking(master, False)
+        perf = time.perf_counter
         while True:
             try:
                 ready, _, _ = select.select([master, wake], [], [])
@@ -74,34 +79,53 @@ class PtyServer:
                 return
             if wake in ready:
                 return
-            try:
-                data = os.read(master, 4096)
-            except OSError as e:  # EIO can only happen if our slave fd is gone
-                log.debug("pty read failed: %s", e)
-                time.sleep(0.001)
+            if not self._read_and_handle(master):
                 continue
-            if not data:
-                continue
-            t_rx = time.monotonic()
-            try:
-                baud = self.line_baud()
-                with self.bus.lock:
-                    replies = self.bus.process_timed(data, baud) if baud else []
-            except Exception:  # never let a simulator bug kill the server
-                log.exception("simulated bus raised while processing %r", data)
-                continue
-            if not replies:
-                continue
-            latency = self.bus.faults.latency_s
-            if not self.wire_time and latency <= 0:
-                self._write(b"".join(r[1] for r in replies))
-                continue
-            for offset, pkt in replies:
-                due = t_rx + latency + (offset if self.wire_time else 0.0)
-                dt = due - time.monotonic()
-                if dt > 0:
-                    time.sleep(dt)
-                self._write(pkt)
+            # A request often follows at once (the Sync Read after a Sync Write): poll for a
+            # short while instead of paying another sleep/wake-up in select().
+            deadline = perf() + self.spin_s
+            while perf() < deadline:
+                if self._read_and_handle(master):
+                    deadline = perf() + self.spin_s
+
+    def _read_and_handle(self, master: int) -> bool:
+        try:
+            data = os.read(master, 4096)
+        except BlockingIOError:
+            return False
+        except OSError as e:  # EIO can only happen if our slave fd is gone
+            log.debug("pty read failed: %s", e)
+            time.sleep(0.001)
+            return False
+        if not data:
+            return False
+        t_rx = time.monotonic()
+        bus = self.bus
+        try:
+            baud = self.line_baud()
+            if not baud:
+                return True
+            timed = self.wire_time or bus.faults.latency_s > 0
+            with bus.lock:
+                if timed:
+                    replies = bus.process_timed(data, baud)
+                else:
+                    out = bus.process(data, baud)
+        except Exception:  # never let a simulator bug kill the server
+            log.exception("simulated bus raised while processing %r", data)
+            return True
+        if not timed:
+            if out:
+                self._write(out)
+            return True
+        latency = bus.faults.latency_s
+        for offset, pkt in replies:
+            due = t_rx + latency + (offset if self.wire_time else 0.0)
+            dt = due - time.monotonic()
+            if dt > 0:
+                time.sleep(dt)
+            self._write(pkt)
+        return True
 
     def _write(self, data: bytes) -> None:
         view = memoryview(data)
