@@ -1075,21 +1075,24 @@ def _smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors
         return tp
     n = len(s)
     h = np.diff(s)
-    caps = {}
-    for k, req in targets:
-        a, b = seg_nodes[k]
-        sq = np.sqrt(tp.x[a:b + 1])
-        hs = h[a:b]
-        lo, hi = 1e-9, float(sq.max())
-        for _ in range(60):                       # cheap model: sdot = min(optimal, c)
-            c = math.sqrt(lo * hi)
-            v = np.minimum(sq, c)
-            t = float(np.sum(2 * hs / np.maximum(v[:-1] + v[1:], 1e-300)))
-            if t > req:
-                lo = c
-            else:
-                hi = c
-        caps[k] = hi
+    # cheap model, all segments at once: sdot = min(optimal, c_k); bisect log c_k to the requested time
+    seg_iv = np.concatenate([np.arange(seg_nodes[k][0], seg_nodes[k][1]) for k, _ in targets])
+    seg_id = np.concatenate([np.full(seg_nodes[k][1] - seg_nodes[k][0], j) for j, (k, _) in enumerate(targets)])
+    req_arr = np.array([r for _, r in targets])
+    sq = np.sqrt(tp.x)
+    hs = h[seg_iv]
+    lo = np.full(len(targets), 1e-9)
+    hi = np.maximum(np.array([sq[seg_nodes[k][0]:seg_nodes[k][1] + 1].max() for k, _ in targets]), 2e-9)
+    for _ in range(50):
+        c = np.sqrt(lo * hi)
+        cc = c[seg_id]
+        v0 = np.minimum(sq[seg_iv], cc)
+        v1 = np.minimum(sq[seg_iv + 1], cc)
+        t = np.bincount(seg_id, weights=2 * hs / np.maximum(v0 + v1, 1e-300), minlength=len(targets))
+        slow = t > req_arr
+        lo = np.where(slow, c, lo)
+        hi = np.where(slow, hi, c)
+    caps = {k: float(hi[j]) for j, (k, _) in enumerate(targets)}
     best = tp
     for _ in range(12):
         x_cap = np.full(n, np.inf)
