@@ -5,7 +5,8 @@ hide by appearing on both sides of the wire.
 
 Public names: SimClock, WallClock, ServoSpec, SimulatedBus, VirtualServo, FaultInjector.
 Transports: ``sim.transport.SimPortHandler`` (in-process dynamixel_sdk PortHandler) and
-``sim.pty_server.PtyServer`` (pseudo-terminal; ``python -m sim``).
+``sim.pty_server.PtyServer`` (pseudo-terminal; ``python -m sim``).  Behaviour choices where the
+e-manual is silent are listed in sim/README.md.
 """
 
 from .bus import DEFAULT_BUS_TOML, ServoSpec, SimulatedBus

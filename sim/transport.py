@@ -34,7 +34,13 @@ class SimSerial:
         raw = bytes(data)
         if self.tx_log is not None:
             self.tx_log.append(raw)
-        reply = self._bus.process(raw, self._port.baudrate)
+        try:
+            reply = self._bus.process(raw, self._port.baudrate)
+        except BaseException:
+            # a simulator bug must surface, but must not leave the SDK's port marked busy
+            # for ever (its is_using flag is only cleared on the normal paths)
+            self._port.is_using = False
+            raise
         if reply:
             latency = self._bus.faults.latency_s
             if latency > 0:
