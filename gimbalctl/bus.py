@@ -13,7 +13,8 @@ Connect = ping every configured id and check its Model Number (``ServoModelMisma
 ``CommTimeoutError`` suggesting ``gimbalctl scan``), then configure each servo: torque off, Operating
 Mode, Drive Mode (0: normal direction, velocity-based profile; directions are the kinematics' job),
 Min/Max Position Limit (the configured joint limits mapped to servo space), Return Delay Time 0,
-Profile Velocity from ``max_velocity_dps`` (a servo-side speed cap) and Profile Acceleration 0 for
+Profile Velocity from ``max_velocity_dps`` (a servo-side speed cap, 1.2x headroom, at most the
+model's Velocity Limit) and Profile Acceleration 0 for
 streaming (see :meth:`ServoBus.profile_acceleration_units`), the cycle's read map,
 then torque on; every written item is read back and compared.
 
@@ -449,7 +450,7 @@ class ServoBus:
                         homing * 360.0 / TICKS_PER_TURN)
         spec = MODELS[ax.model]
         lo, hi = ax.servo_limits_ticks()
-        pv = min(int(round(ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)), spec.velocity_limit_units)
+        pv = self.profile_velocity_units(ax)
         pa = self.profile_acceleration_units(ax)
         self.write(ax.id, "Torque Enable", 0)
         eeprom = [("Operating Mode", ax.operating_mode_value), ("Drive Mode", 0), ("Return Delay Time", 0)]
@@ -470,6 +471,16 @@ class ServoBus:
             self._setup_indirect(ax)
         if torque_on:
             self._torque_on_at_present(ax)
+
+    #: Profile Velocity = this x max_velocity_dps (capped at the model's Velocity Limit): the planner
+    #: never commands more than max_velocity_dps, but a servo capped at exactly the commanded peak speed
+    #: can never catch up after one late goal (measured on a loaded box: 4 deg behind at 240 deg/s).
+    PROFILE_VELOCITY_HEADROOM = 1.2
+
+    def profile_velocity_units(self, ax) -> int:
+        """Profile Velocity written on connect (0.229 rpm units): a servo-side speed cap with headroom."""
+        units = int(round(self.PROFILE_VELOCITY_HEADROOM * ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS))
+        return max(1, min(units, MODELS[ax.model].velocity_limit_units))
 
     def profile_acceleration_units(self, ax) -> int:
         """Profile Acceleration written on connect: 0 (no servo-side acceleration ramp) when streaming.

@@ -11,7 +11,8 @@ The streaming loop (:meth:`Gimbal.execute`), one cycle at each absolute deadline
 1. sync-read the present state (position, velocity, current, Hardware Error Status);
 2. compare it with the command that was due now (sent one cycle earlier), record the row, run the
    checks: Hardware Error Status non-zero -> ``ServoHardwareError``; tracking error (the geodesic angle
-   between commanded and actual orientation) above ``tracking_tolerance_deg`` -> ``TrackingError``; an
+   between commanded and actual orientation) above ``tracking_tolerance_deg`` on 3 consecutive cycles,
+   or above twice it once -> ``TrackingError``; an
    axis commanded away from its present position by more than ``stall_min_deg`` that has not moved
    that much for ``stall_time_s`` -> ``StallError``; each naming the axis;
 3. sync-write the goal for the next deadline (the trajectory sampled at ``t + 1/rate``: one period of
@@ -182,6 +183,7 @@ class _Ctx:
     progress: Callable | None = None
     duration: float = 0.0
     stall_ref: dict = field(default_factory=dict)
+    over_tol: int = 0
 
 
 class Gimbal:
@@ -456,7 +458,12 @@ class Gimbal:
                                           tracking_error_deg=err_deg,
                                           joints_deg=tuple(float(v) for v in np.degrees(joints))))
         self._check_hardware(state)
-        if err_deg > self.config.tracking_tolerance_deg:
+        # Debounced: one late cycle on a loaded host can put a fast axis a few degrees behind; a real
+        # fault (blocked, slipping, wrong zero) persists. Fault on 3 consecutive cycles over the
+        # tolerance, or at once beyond twice the tolerance.
+        tol = self.config.tracking_tolerance_deg
+        ctx.over_tol = ctx.over_tol + 1 if err_deg > tol else 0
+        if ctx.over_tol >= 3 or err_deg > 2 * tol:
             k = int(np.argmax(np.abs(np.asarray(cmd) - joints)))
             ax = self.config.axis_list[k]
             raise TrackingError(

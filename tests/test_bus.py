@@ -99,7 +99,8 @@ def test_connect_configures_and_reads_back(transport_bus, gimbal_config):
     for ax in gimbal_config.axis_list:
         expected = {
             "Operating Mode": ax.operating_mode_value, "Drive Mode": 0, "Return Delay Time": 0,
-            "Profile Velocity": int(round(ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)),
+            "Profile Velocity": min(int(round(1.2 * ax.max_velocity_dps / PROFILE_VELOCITY_UNIT_DPS)),
+                                    ax.model_spec.velocity_limit_units),
             "Profile Acceleration": 0, "Torque Enable": 1,
         }
         if ax.operating_mode == "position":

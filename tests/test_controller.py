@@ -241,3 +241,21 @@ def test_shipped_trajectories_play_within_0_2_deg(sim_gimbal, name):
     assert max(res.waypoint_errors_deg) < 0.2, res.waypoint_errors_deg
     assert res.overruns == 0
     goals_within_limits(g)
+
+
+def test_tracking_error_names_the_axis_and_stops(virtual_config, tmp_path):
+    from gimbalctl.errors import TrackingError
+
+    cfg = virtual_config.replace(tracking_tolerance_deg=1.0, stall_time_s=10.0)
+    with Gimbal.connect(cfg) as g:
+        def progress(p):
+            if p.phase == "play" and p.t_s >= 0.2:
+                g.sim_bus.faults.stall(IDS["tilt"])
+
+        rec = tmp_path / "track.csv"
+        with pytest.raises(TrackingError, match=r"axis 'tilt' \(servo id 2\): tracking error .* > tolerance 1 deg"):
+            g.move_to(q_of(30.0, 60.0, 20.0), progress=progress, record=rec)
+        rows = list(csv.DictReader(open(rec)))
+        errs = [float(r["tracking_error_deg"]) for r in rows if r["phase"] == "play"]
+        assert sum(e > 1.0 for e in errs[-3:]) == 3 or errs[-1] > 2.0   # debounced
+        g.sim_bus.faults.stall(IDS["tilt"], stalled=False)
