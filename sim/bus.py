@@ -35,7 +35,7 @@ from .protocol import (
     BROADCAST_ID, ERR_CRC, ERR_INSTRUCTION, MAX_ID, INST_ACTION, INST_BULK_READ, INST_BULK_WRITE,
     INST_CLEAR, INST_FACTORY_RESET, INST_FAST_BULK_READ, INST_FAST_SYNC_READ, INST_PING,
     INST_READ, INST_REBOOT, INST_REG_WRITE, INST_SYNC_READ, INST_SYNC_WRITE, INST_WRITE,
-    CorruptPacket, PacketParser, build_fast_status, build_status, build_status_fast,
+    CorruptPacket, Packet, PacketParser, build_fast_status, build_status, build_status_fast,
     build_status_u32,
 )
 from .servo import VirtualServo
@@ -160,7 +160,31 @@ class SimulatedBus:
     # ------------------------------------------------------------------ processing
     def process(self, data: bytes, baud: int) -> bytes:
         """Feed host->device bytes sent at ``baud``; return the device->host bytes."""
-        out = self._run(data, baud)
+        now = self.clock.now()
+        pkts = self._parser.feed(data, now)
+        if not pkts:
+            return b""
+        faults = self.faults
+        if len(pkts) == 1 and not faults._drop and not faults._corrupt:
+            # the streaming hot path: one broadcast Sync Write or Sync Read, no faults pending
+            pkt = pkts[0]
+            inst = pkt[1]
+            if pkt[0] == BROADCAST_ID and (inst == INST_SYNC_WRITE or inst == INST_SYNC_READ) \
+                    and pkt.__class__ is Packet:
+                stats = self.stats
+                stats["rx_packets"] += 1
+                listening = self._listening(baud, now)
+                for s in listening:
+                    s.advance(now)
+                    s._last_comm = now
+                if inst == INST_SYNC_WRITE:
+                    self._sync_write(pkt[2], listening, now)
+                    return b""
+                out: list = []
+                self._sync_read(pkt[2], listening, now, out)
+                stats["tx_packets"] += len(out)
+                return b"".join([r[1] for r in out])
+        out = self._run_packets(pkts, baud, now)
         if not out:
             return b""
         faults = self.faults
@@ -199,8 +223,11 @@ class SimulatedBus:
 
     def _run(self, data: bytes, baud: int) -> list:
         now = self.clock.now()
+        return self._run_packets(self._parser.feed(data, now), baud, now)
+
+    def _run_packets(self, pkts, baud: int, now: float) -> list:
         out: list = []
-        for pkt in self._parser.feed(data, now):
+        for pkt in pkts:
             if pkt.__class__ is CorruptPacket:
                 self.stats["rx_corrupt"] += 1
                 self._on_corrupt(pkt, baud, out)
