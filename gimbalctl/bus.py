@@ -53,8 +53,8 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import dynamixel_sdk as sdk
 
-from gimbalctl.config import AXES, MODELS, PROFILE_ACCEL_UNIT_DPS2, PROFILE_VELOCITY_UNIT_DPS, GimbalConfig
-from gimbalctl.errors import (CommError, CommTimeoutError, CorruptPacketError, PortOpenError,
+from gimbalctl.config import MODELS, PROFILE_ACCEL_UNIT_DPS2, PROFILE_VELOCITY_UNIT_DPS, GimbalConfig
+from gimbalctl.errors import (CommError, CommTimeoutError, CorruptPacketError,
                               ServoFaultError, ServoHardwareError, ServoModelMismatch)
 from gimbalctl.ports import OpenedPort, open_port
 

@@ -51,9 +51,8 @@ from typing import Any, Callable
 import numpy as np
 
 from gimbalctl.bus import ServoBus, decode_hardware_error
-from gimbalctl.config import AXES, GimbalConfig, load_config
-from gimbalctl.errors import (CommError, GimbalError, ServoFaultError, ServoHardwareError, StallError,
-                              TrackingError, UnreachableError)
+from gimbalctl.config import GimbalConfig, load_config
+from gimbalctl.errors import GimbalError, ServoFaultError, StallError, TrackingError, UnreachableError
 from gimbalctl.rotation import quat_angle
 
 log = logging.getLogger(__name__)

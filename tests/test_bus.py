@@ -14,12 +14,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from gimbalctl import ports
-from gimbalctl.bus import (CONTROL_TABLE, ServoBus, decode_hardware_error, rad_to_ticks, ticks_to_rad)
+from gimbalctl.bus import (ServoBus, decode_hardware_error, rad_to_ticks, ticks_to_rad)
 from gimbalctl.config import PROFILE_VELOCITY_UNIT_DPS, load_config
 from gimbalctl.errors import (CommError, CommTimeoutError, CorruptPacketError, PortOpenError,
                               ServoHardwareError, ServoModelMismatch, UnreachableError)
 
-from conftest import GIMBAL_TOML
 
 
 def _sim_only(tb):
