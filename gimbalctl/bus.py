@@ -14,9 +14,12 @@ Connect = ping every configured id and check its Model Number (``ServoModelMisma
 Mode, Drive Mode (0: normal direction, velocity-based profile; directions are the kinematics' job),
 Min/Max Position Limit (the configured joint limits mapped to servo space), Return Delay Time 0,
 Profile Velocity from ``max_velocity_dps`` (a servo-side speed cap, 1.2x headroom, at most the
-model's Velocity Limit) and Profile Acceleration 0 for
-streaming (see :meth:`ServoBus.profile_acceleration_units`), the cycle's read map,
-then torque on; every written item is read back and compared.
+model's Velocity Limit) and Profile Acceleration 0 for streaming (see
+:meth:`ServoBus.profile_acceleration_units`), the cycle's read map, then torque on with a goal of the
+present position (a servo found outside its limits is first brought to the nearest one with the
+configured acceleration); every written item is read back and compared. ``configure=False`` (a
+read-only connection, e.g. ``gimbalctl status``) only pings and checks models; it reads with the
+"direct" strategy below and changes nothing on the servos.
 
 The cycle read. Group reads discard each reply's error byte, so the alert bit is invisible there; the
 cycle therefore reads Hardware Error Status (70) itself. Strategy, chosen at connect and reported by
@@ -34,8 +37,9 @@ Failures. Every SDK call is retried ``config.comm_retries`` times, then raises, 
 ``CommTimeoutError`` (also a ``TimeoutError``) for no reply, ``CorruptPacketError`` for a bad CRC or a
 truncated reply, ``CommError`` otherwise, ``ServoFaultError`` when the servo answers with an error number
 (e.g. Data Limit 0x06), ``ServoHardwareError`` (decoded bits) when Hardware Error Status is non-zero.
-The SDK port's ``is_using`` flag is cleared after every call, whatever happened, so one exception can
-never leave the port stuck in ``COMM_PORT_BUSY``.
+A failed group read pings each servo once to name the one that stopped answering. The SDK port's
+``is_using`` flag is cleared after every call, whatever happened (also on KeyboardInterrupt), so one
+exception can never leave the port stuck in ``COMM_PORT_BUSY``.
 
 Packet timeout: see :mod:`gimbalctl.ports` (``DeliberateTimeout``); ``packet_timeout_ms`` overrides the
 backend's margin.
