@@ -898,3 +898,19 @@ def test_update_zero_deg_round_trips_any_value():
         assert len(new.splitlines()) == len(text.splitlines()) and len(diff) <= 3
 
     check()
+
+
+def test_default_port_plays_in_real_time(tmp_path):
+    """With no --port the config's sim:// runs on the wall clock: play takes the planned time."""
+    p = tmp_path / "short.toml"
+    p.write_text("[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 0\n[[waypoint]]\n"
+                 "euler_deg = [20, 0, 0]\nduration = 0.6\n")
+    t0 = time.monotonic()
+    r = run_cli("--json", "play", str(p))
+    wall = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr
+    import json
+
+    s = json.loads(r.stdout)
+    assert s["planned_duration_s"] == pytest.approx(0.6, abs=0.01)
+    assert s["elapsed_s"] >= 0.6 and wall >= 0.6
