@@ -1163,6 +1163,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     else:
         _out(f"recorded {len(times)} samples over {data['duration_s']:.2f} s; wrote "
              f"{data['waypoints']} waypoints to {out} (play it with: gimbalctl play {out})")
+        _err("torque is still off (`gimbalctl torque on` holds the gimbal where it is)")
     return EXIT_OK
 
 
@@ -1276,6 +1277,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         _json_out({"file": str(path), "zero_deg": zeros})
     else:
         _out(f"wrote zero_deg to {path}: " + ", ".join(f"{n} {zeros[n]:.3f}" for n in AXES))
+        _err("torque is still off (`gimbalctl torque on` holds the gimbal where it is)")
     return EXIT_OK
 
 
