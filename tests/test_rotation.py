@@ -423,10 +423,19 @@ def test_property_matrix_of_product(p, q):
 @given(quat_st, st.sampled_from(ALL_SEQS))
 def test_property_euler_round_trip(q, seq):
     out = rt.quat_to_euler(q, seq)
-    assert same_rotation(rt.euler_to_quat(out, seq), q) < 1e-14
+    mid_singular = np.pi / 2 if seq[0].lower() != seq[2].lower() else 0.0
+    # Tolerance. Outside the singular band the round trip is exact to rounding (measured worst
+    # 2.2e-15 rad over 4.8M random and near-singular inputs, all 24 sequences). quat_to_euler
+    # documents that a middle angle within 1e-12 rad of its singular value counts as exactly
+    # singular and the third angle is set to 0: the dropped third angle c then costs a rotation
+    # error of 2 |sin(c / 2)| * delta <= 2 * delta, delta = distance of the middle angle from the
+    # singular value (e.g. q = (1, 1e-13, 1, 0), 'xyz': delta 9.9e-14, error 1.4e-13). So inside the
+    # band (2e-12 covers 1e-12 plus the rounding of the shifted middle angle) allow 2 * delta.
+    delta = min(abs(abs(out[1]) - mid_singular), abs(out[1] - np.pi))
+    tol = 1e-14 + (2.0 * delta if delta < 2e-12 else 0.0)
+    assert same_rotation(rt.euler_to_quat(out, seq), q) < tol
     theirs = R.from_quat(q, scalar_first=True).as_euler(seq, suppress_warnings=True)
     # away from scipy's singular band the angles themselves agree
-    mid_singular = np.pi / 2 if seq[0].lower() != seq[2].lower() else 0.0
     if min(abs(abs(out[1]) - mid_singular), abs(out[1] - np.pi)) > 1e-6:
         assert np.max(wrapdiff(out, theirs)) < 1e-9
 
