@@ -130,6 +130,24 @@ def crc16(data, crc: int = 0) -> int:
 _UNPACKERS = [struct.Struct(f"<{k}H").unpack_from for k in range(64)]
 
 
+def _crc_ok(data: bytes, m: int) -> bool:
+    """True when the CRC-16 of ``data[:m]`` equals the little-endian word at ``data[m]``
+    (no slicing: the word table runs in the byte-swapped state domain, compared at the end)."""
+    half = m >> 1
+    s = 0
+    w = _WORD_TABLE
+    for word in (_UNPACKERS[half] if half < 64 else struct.Struct(f"<{half}H").unpack_from)(data):
+        s = w[s ^ word]
+    if m & 1:
+        crc = ((s & 0xFF) << 8) | (s >> 8)
+        crc = ((crc & 0xFF) << 8) ^ CRC_TABLE[(crc >> 8) ^ data[m - 1]]
+        return crc == data[m] | (data[m + 1] << 8)
+    return s == (data[m] << 8) | data[m + 1]
+
+
+_tuple_new = tuple.__new__
+
+
 _PAT = b"\xff\xff\xfd"
 _PAT_STUFFED = b"\xff\xff\xfd\xfd"
 
@@ -285,22 +303,27 @@ class PacketParser:
             # validity and content are a pure function of its bytes)
             if data.__class__ is not bytes:
                 data = bytes(data)
-            hit = self._seen.get(data)
+            seen = self._seen
+            hit = seen.get(data)
             if hit is not None:
                 return hit
             n = len(data)
-            if n >= 10 and data[0] == 0xFF and data[1] == 0xFF and data[2] == 0xFD and data[3] == 0:
+            if n >= 10 and data[:4] == HEADER:
                 length = data[5] | (data[6] << 8)
-                if length + 7 == n and 3 <= length <= MAX_LENGTH and data[4] in _VALID_IDS:
-                    if crc16(data[: n - 2]) == (data[n - 2] | (data[n - 1] << 8)):
-                        inst = data[7]
-                        res = [] if inst == INST_STATUS else [
-                            Packet(data[4], inst, destuff(bytes(data[8 : n - 2])), n)]
-                        seen = self._seen
-                        if len(seen) >= 512:
-                            seen.clear()
-                        seen[data] = res
-                        return list(res)
+                if length + 7 == n and 3 <= length <= MAX_LENGTH and data[4] in _VALID_IDS \
+                        and _crc_ok(data, n - 2):
+                    inst = data[7]
+                    if inst == INST_STATUS:
+                        res = []
+                    else:
+                        prm = data[8:n - 2]
+                        if _PAT_STUFFED in prm:
+                            prm = prm.replace(_PAT_STUFFED, _PAT)
+                        res = [_tuple_new(Packet, (data[4], inst, prm, n))]
+                    if len(seen) >= 512:
+                        seen.clear()
+                    seen[data] = res
+                    return res
         buf += data
         out: list = []
         while True:

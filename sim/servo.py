@@ -94,31 +94,39 @@ def plan_segments(t0: float, p0: float, v0: float, goal: float, vmax: float, ama
     last one at rest on the goal; shape is "rect" (amax infinite), "trap" or "tri".
     A motion away from the goal, or one that cannot stop in time, first brakes to rest and
     then runs a rest-to-rest profile (what a trapezoidal generator does on Velocity Override).
+    (Signs are written out inline rather than through :func:`_sign`: this runs on every goal.)
     """
-    segs = []
-    t, p, v = t0, float(p0), float(v0)
+    t = t0
+    p = float(p0)
+    v = float(v0)
     goal = float(goal)
+    d = goal - p
     if amax == INF:
-        d = goal - p
         if d == 0:
             return [(t, goal, 0.0, 0.0)], t, "rect"
         dur = abs(d) / vmax
-        return [(t, p, _sign(d) * vmax, 0.0), (t + dur, goal, 0.0, 0.0)], t + dur, "rect"
-    d = goal - p
-    if v != 0.0 and (_sign(v) != _sign(d) or v * v / (2 * amax) > abs(d) + 1e-9):
-        td = abs(v) / amax
-        a = -_sign(v) * amax
-        segs.append((t, p, v, a))
-        p += v * td + 0.5 * a * td * td
-        t += td
-        v = 0.0
-        d = goal - p
+        return [(t, p, vmax if d > 0 else -vmax, 0.0), (t + dur, goal, 0.0, 0.0)], t + dur, "rect"
+    segs = []
+    if v != 0.0:
+        sv = 1.0 if v > 0 else -1.0
+        if (d * sv <= 0) or v * v / (2 * amax) > abs(d) + 1e-9:  # away from the goal, or overshoot
+            td = abs(v) / amax
+            a = -sv * amax
+            segs.append((t, p, v, a))
+            p += v * td + 0.5 * a * td * td
+            t += td
+            v = 0.0
+            d = goal - p
     if abs(d) < 1e-9:
         segs.append((t, goal, 0.0, 0.0))
         return segs, t, "tri"
-    s = _sign(d)
+    if d > 0:
+        s = 1.0
+        dist = d
+    else:
+        s = -1.0
+        dist = -d
     u = v * s
-    dist = abs(d)
     shape = "trap"
     if u > vmax:
         ta = (u - vmax) / amax
@@ -145,9 +153,8 @@ def plan_segments(t0: float, p0: float, v0: float, goal: float, vmax: float, ama
         segs.append((t, p, s * peak, 0.0))
         t += cruise / peak
         p += s * cruise
-    td = peak / amax
     segs.append((t, p, s * peak, -s * amax))
-    t += td
+    t += peak / amax
     segs.append((t, goal, 0.0, 0.0))
     return segs, t, shape
 
