@@ -46,6 +46,11 @@ __all__ = [
     "matrix_to_quat",
     "quat_from_axis_angle",
     "quat_to_axis_angle",
+    "quat_log",
+    "quat_exp",
+    "quat_to_rotvec",
+    "quat_from_rotvec",
+    "angular_velocity",
     "euler_to_quat",
     "quat_to_euler",
     "quat_angle",
@@ -193,8 +198,11 @@ def quat_multiply(p, q) -> np.ndarray:
     As rotations, ``quat_multiply(p, q)`` applies ``q`` first, then ``p`` (matrix ``R(p) @ R(q)``).
     Not commutative. Inputs are not normalised (plain quaternion algebra).
     """
-    p = validate_quat(p, "p")
-    q = validate_quat(q, "q")
+    return _mul_raw(validate_quat(p, "p"), validate_quat(q, "q"))
+
+
+def _mul_raw(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Unchecked core of :func:`quat_multiply` (float arrays ``(..., 4)``, broadcasting)."""
     pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
     qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
@@ -371,6 +379,69 @@ def quat_to_axis_angle(q) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --------------------------------------------------------------------------------------------
+# logarithm / exponential, rotation vectors
+# --------------------------------------------------------------------------------------------
+
+def quat_log(q) -> np.ndarray:
+    """Logarithm of unit quaternions: the pure-vector part ``v`` (``(..., 3)``) with
+    ``q = exp(v) = (cos|v|, sin|v| v / |v|)``.
+
+    ``q`` is scalar-first ``(w, x, y, z)``, ``(..., 4)``, normalised first. ``|v| = atan2(|(x, y, z)|, w)``
+    in [0, pi] (accurate for tiny and for near-pi values), so the sign of ``q`` matters: ``log(-q) !=
+    log(q)``; for ``w >= 0``, ``2 v`` is the rotation vector (:func:`quat_to_rotvec` picks that
+    hemisphere for you). ``log(identity) = 0``; ``log((-1, 0, 0, 0)) = (pi, 0, 0)`` (any axis would do).
+    Inverse of :func:`quat_exp`. Used for squad control points (``log(q_i^-1 q_{i+1})``).
+    """
+    return _log_raw(_unit(q, "q"))
+
+
+def _log_raw(u: np.ndarray) -> np.ndarray:
+    """Unchecked core of :func:`quat_log` for unit float quaternions ``(..., 4)``."""
+    v = u[..., 1:]
+    w = u[..., 0]
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    ang = np.arctan2(n, w)
+    pos = n > 0
+    scale = np.where(pos, ang / np.where(pos, n, 1.0), 0.0)
+    out = v * scale[..., None]
+    if not pos.all():  # v == 0: identity (0) or -identity (pi about x)
+        out = np.where(pos[..., None] | (w[..., None] > 0), out, np.array([np.pi, 0.0, 0.0]))
+    return out
+
+
+def quat_exp(v) -> np.ndarray:
+    """Exponential of pure-vector quaternions ``v`` (``(..., 3)``): the unit scalar-first quaternion
+    ``(cos|v|, sin|v| v / |v|)`` ``(w, x, y, z)``, ``(..., 4)``; ``exp(0)`` is the identity. It is the
+    rotation by ``2 |v|`` about ``v``. Inverse of :func:`quat_log` (for ``|v| <= pi``)."""
+    return _exp_raw(_validate_vectors(v, "v"))
+
+
+def _exp_raw(v: np.ndarray) -> np.ndarray:
+    """Unchecked core of :func:`quat_exp` for finite float vectors ``(..., 3)``."""
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    pos = n > 0
+    s = np.where(pos, np.sin(n) / np.where(pos, n, 1.0), 1.0)  # sin(n)/n is exact to rounding down to 0
+    return np.concatenate((np.cos(n)[..., None], v * s[..., None]), axis=-1)
+
+
+def quat_to_rotvec(q) -> np.ndarray:
+    """Rotation vectors ``(..., 3)`` (axis times angle, angle in [0, pi], rad) of scalar-first quaternions
+    ``(w, x, y, z)`` ``(..., 4)`` (normalised first; ``q`` and ``-q`` give the same result, except at
+    exactly 180 degrees where ``w == 0`` and the sign of ``(x, y, z)`` is kept). Same as scipy's
+    ``as_rotvec``; accurate for tiny and for 180-degree rotations."""
+    u = _unit(q, "q")
+    sgn = np.where(u[..., 0] < 0, -1.0, 1.0)
+    return 2.0 * _log_raw(u * sgn[..., None])
+
+
+def quat_from_rotvec(rotvec) -> np.ndarray:
+    """Unit scalar-first quaternions ``(w, x, y, z)`` ``(..., 4)`` of rotation vectors ``(..., 3)`` (axis
+    times angle, rad; any length): ``(cos(a/2), sin(a/2) axis)`` with ``a = |rotvec|``, as scipy's
+    ``from_rotvec`` (``w < 0`` for angles past pi)."""
+    return _exp_raw(0.5 * _validate_vectors(rotvec, "rotvec"))
+
+
+# --------------------------------------------------------------------------------------------
 # Euler angles
 # --------------------------------------------------------------------------------------------
 
@@ -420,20 +491,6 @@ def euler_to_quat(angles, seq: str) -> np.ndarray:
     else:
         q = _mul_raw(q2, _mul_raw(q1, q0))
     return q
-
-
-def _mul_raw(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    pw, px, py, pz = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qw, qx, qy, qz = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        (
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ),
-        axis=-1,
-    )
 
 
 def _wrap_pi(a):
@@ -495,6 +552,17 @@ def quat_to_euler(q, seq: str) -> np.ndarray:
     return _wrap_pi(out)
 
 
+def angular_velocity(q, qdot) -> np.ndarray:
+    """World-frame angular velocities ``omega`` (``(..., 3)``, rad per unit of the parameter) of a
+    rotation path at ``q`` with derivative ``qdot`` (both scalar-first ``(w, x, y, z)``, ``(..., 4)``,
+    broadcast): ``omega = 2 vec(qdot q*)``, i.e. ``dR/dt = [omega]x R``. ``q`` must be unit (it is
+    validated, not normalised: a non-unit ``q`` would scale the result); ``qdot`` may be zero (at rest);
+    a component of ``qdot`` along ``q`` (a change of norm) only reaches the dropped scalar part."""
+    u = validate_quat(q, "q")
+    d = _validate_vectors(qdot, "qdot", size=4)
+    return 2.0 * _mul_raw(d, u * np.array([1.0, -1.0, -1.0, -1.0]))[..., 1:]
+
+
 # --------------------------------------------------------------------------------------------
 # distances and interpolation
 # --------------------------------------------------------------------------------------------
@@ -512,7 +580,7 @@ def quat_angle(p, q) -> np.ndarray:
     return 4.0 * np.arctan2(np.minimum(dm, dp), np.maximum(dm, dp))
 
 
-def slerp(q0, q1, t, shortest: bool = True) -> np.ndarray:
+def slerp(q0, q1, t, shortest: bool = True, *, assume_valid: bool = False) -> np.ndarray:
     """Spherical linear interpolation from ``q0`` (t = 0) to ``q1`` (t = 1).
 
     ``q0``, ``q1``: scalar-first ``(w, x, y, z)`` quaternions ``(4,)`` or ``(..., 4)`` (normalised
@@ -526,17 +594,24 @@ def slerp(q0, q1, t, shortest: bool = True) -> np.ndarray:
     turn the long way round, by more than 180 degrees). Exact at t = 0 and t = 1; for quaternions
     closer than 1e-9 rad the normalised linear interpolation is used (no division by a tiny sine).
     Constant angular rate in t. Returns unit quaternions.
+
+    ``assume_valid=True`` skips the validation and normalisation of ``q0``, ``q1`` and ``t``, for hot
+    loops on data that is already checked: the caller guarantees float ndarrays, unit-norm finite
+    quaternions and finite ``t`` that broadcast (otherwise the result is undefined, no error is raised).
     """
-    a = _unit(q0, "q0")
-    b = _unit(q1, "q1")
-    t = _validate_finite(t, "t")
-    try:
-        np.broadcast_shapes(t.shape, a.shape[:-1], b.shape[:-1])
-    except ValueError:
-        raise ValueError(
-            f"t of shape {t.shape} does not broadcast against the batch shapes of q0 {a.shape[:-1]} "
-            f"and q1 {b.shape[:-1]} (give t shape (N, 1) to evaluate every pair at N times)"
-        ) from None
+    if assume_valid:
+        a, b = q0, q1
+    else:
+        a = _unit(q0, "q0")
+        b = _unit(q1, "q1")
+        t = _validate_finite(t, "t")
+        try:
+            np.broadcast_shapes(t.shape, a.shape[:-1], b.shape[:-1])
+        except ValueError:
+            raise ValueError(
+                f"t of shape {t.shape} does not broadcast against the batch shapes of q0 {a.shape[:-1]} "
+                f"and q1 {b.shape[:-1]} (give t shape (N, 1) to evaluate every pair at N times)"
+            ) from None
     dot = np.einsum("...i,...i->...", a, b)
     if shortest:
         flip = dot < 0

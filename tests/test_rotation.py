@@ -178,6 +178,98 @@ def test_quat_angle_accurate_small_and_large(angle):
 
 
 # --------------------------------------------------------------------------------------------
+# logarithm / exponential, rotation vectors, angular velocity
+# --------------------------------------------------------------------------------------------
+
+def test_quat_to_rotvec_matches_scipy(rots, quats):
+    np.testing.assert_allclose(rt.quat_to_rotvec(quats), rots.as_rotvec(), rtol=0, atol=4e-15)
+    # q and -q: the same rotation vector
+    np.testing.assert_allclose(rt.quat_to_rotvec(-quats), rots.as_rotvec(), rtol=0, atol=4e-15)
+    # non-unit input means its direction
+    np.testing.assert_allclose(rt.quat_to_rotvec(3.0 * quats), rots.as_rotvec(), rtol=0, atol=4e-15)
+
+
+def test_quat_from_rotvec_matches_scipy():
+    rv = np.random.default_rng(11).normal(size=(N, 3)) * 2.5   # lengths well past pi
+    ours = rt.quat_from_rotvec(rv)
+    np.testing.assert_allclose(ours, R.from_rotvec(rv).as_quat(scalar_first=True), rtol=0, atol=2e-15)
+    np.testing.assert_allclose(np.linalg.norm(ours, axis=-1), 1.0, atol=4e-16)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-150, 1e-12, 1e-6, 1.0, np.pi - 1e-6, np.pi - 1e-12, np.pi])
+def test_rotvec_round_trip_small_and_half_turn(angle):
+    axes = np.array([[1.0, 0, 0], [0, 1.0, 0], [0.6, -0.8, 0.0], [1.0, 2.0, -2.0]]) / [[1], [1], [1], [3]]
+    rv = axes * angle
+    q = rt.quat_from_rotvec(rv)
+    np.testing.assert_allclose(q, R.from_rotvec(rv).as_quat(scalar_first=True), rtol=0, atol=2e-16)
+    back = rt.quat_to_rotvec(q)
+    # relative accuracy: tiny angles are not rounded to zero
+    np.testing.assert_allclose(back, rv, rtol=2e-15, atol=1e-15 if angle > 1 else 0.0)
+    np.testing.assert_allclose(back, R.from_quat(q, scalar_first=True).as_rotvec(), rtol=2e-15,
+                               atol=1e-15 if angle > 1 else 0.0)
+
+
+def test_quat_log_exp_inverse_and_hemisphere():
+    rng = np.random.default_rng(5)
+    q = rt.quat_normalize(rng.normal(size=(1000, 4)))
+    v = rt.quat_log(q)
+    assert np.all(np.linalg.norm(v, axis=-1) <= np.pi)
+    np.testing.assert_allclose(rt.quat_exp(v), q, rtol=0, atol=2e-15)
+    # the sign matters for the log (unlike quat_to_rotvec): |log(-q)| = pi - |log(q)|
+    np.testing.assert_allclose(np.linalg.norm(rt.quat_log(-q), axis=-1),
+                               np.pi - np.linalg.norm(v, axis=-1), atol=2e-15)
+    # for w >= 0, 2 log(q) is the rotation vector
+    pos = q[:, 0] >= 0
+    np.testing.assert_allclose(2.0 * v[pos], rt.quat_to_rotvec(q[pos]), rtol=0, atol=4e-15)
+    np.testing.assert_array_equal(rt.quat_log(rt.IDENTITY), [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(rt.quat_log([-1.0, 0, 0, 0]), [np.pi, 0.0, 0.0])
+    np.testing.assert_array_equal(rt.quat_exp([0.0, 0, 0]), rt.IDENTITY)
+    # the squad identity exp(log(q)) also holds for a non-unit input's direction
+    np.testing.assert_allclose(rt.quat_exp(rt.quat_log([2.0, 0, 2.0, 0])), [2 ** -0.5, 0, 2 ** -0.5, 0],
+                               atol=1e-16)
+
+
+def test_quat_exp_and_from_rotvec_validate_vectors():
+    with pytest.raises(ValueError, match=r"^v must be finite; got v\[1\] = \[0\.0, nan, 0\.0\]"):
+        rt.quat_exp([[0.0, 0, 0], [0.0, np.nan, 0]])
+    with pytest.raises(ValueError, match=r"^rotvec must have shape \(\.\.\., 3\)"):
+        rt.quat_from_rotvec([1.0, 2.0, 3.0, 4.0])
+
+
+def test_angular_velocity_of_a_constant_rate_rotation():
+    rng = np.random.default_rng(9)
+    omega = rng.normal(size=(200, 3))
+    q0 = rt.quat_normalize(rng.normal(size=(200, 4)))
+    t = rng.uniform(-2, 2, size=(200, 1))
+    # q(t) = exp(omega t / 2) q0 (world-frame rate omega); dq/dt = (0, omega / 2) q(t)
+    q = rt.quat_multiply(rt.quat_from_rotvec(omega * t), q0)
+    qdot = rt.quat_multiply(np.concatenate([np.zeros((200, 1)), 0.5 * omega], axis=1), q)
+    np.testing.assert_allclose(rt.angular_velocity(q, qdot), omega, rtol=0, atol=1e-14)
+    # central difference of the path agrees
+    h = 1e-6
+    fd = (rt.quat_multiply(rt.quat_from_rotvec(omega * (t + h)), q0)
+          - rt.quat_multiply(rt.quat_from_rotvec(omega * (t - h)), q0)) / (2 * h)
+    np.testing.assert_allclose(rt.angular_velocity(q, fd), omega, rtol=0, atol=1e-8)
+    # at rest, and a purely radial derivative (a change of norm only), give zero
+    np.testing.assert_array_equal(rt.angular_velocity(q0, np.zeros(4)), np.zeros((200, 3)))
+    np.testing.assert_allclose(rt.angular_velocity(q0, 0.3 * q0), 0.0, atol=1e-16)
+    with pytest.raises(ValueError, match=r"^qdot must have shape \(\.\.\., 4\)"):
+        rt.angular_velocity(rt.IDENTITY, [0.0, 0.0, 0.0])
+
+
+def test_slerp_assume_valid_matches_the_checked_call():
+    rng = np.random.default_rng(4)
+    a = rt.quat_normalize(rng.normal(size=(500, 4)))
+    b = rt.quat_normalize(rng.normal(size=(500, 4)))
+    b[:5] = a[:5]                                    # coincident pairs: the lerp branch
+    t = rng.uniform(-0.2, 1.2, size=500)
+    for shortest in (True, False):
+        np.testing.assert_array_equal(rt.slerp(a, b, t, shortest, assume_valid=True),
+                                      rt.slerp(a, b, t, shortest))
+    np.testing.assert_array_equal(rt.slerp(a[0], b[0], t, assume_valid=True), rt.slerp(a[0], b[0], t))
+
+
+# --------------------------------------------------------------------------------------------
 # Euler angles: all 24 conventions
 # --------------------------------------------------------------------------------------------
 
@@ -354,6 +446,9 @@ ONE_QUAT_FUNCS = {
     "quat_angle": lambda q: rt.quat_angle(rt.IDENTITY, q),
     "slerp_q0": lambda q: rt.slerp(q, rt.IDENTITY, 0.5),
     "slerp_q1": lambda q: rt.slerp(rt.IDENTITY, q, 0.5),
+    "quat_log": lambda q: rt.quat_log(q),
+    "quat_to_rotvec": lambda q: rt.quat_to_rotvec(q),
+    "angular_velocity": lambda q: rt.angular_velocity(q, [0.0, 0, 0, 0]),
     "validate_quat": lambda q: rt.validate_quat(q),
 }
 
