@@ -46,7 +46,7 @@ import math
 import numpy as np
 
 from gimbalctl.errors import ConfigError, UnreachableError
-from gimbalctl.rotation import quat_angle, validate_quat
+from gimbalctl.rotation import quat_angle, quat_conjugate, quat_multiply, quat_to_rotvec, validate_quat
 
 __all__ = ["GimbalKinematics", "keyhole_half_angle_rad", "JOINT_NAMES"]
 
@@ -183,6 +183,35 @@ class GimbalKinematics:
         j = self._joints(joints)
         flat = j.reshape(-1, 3)
         return self._jacobian(flat).reshape(j.shape[:-1] + (3, 3))
+
+    @staticmethod
+    def joint_rates(joints, omega, *, singular_tol: float = 1e-9) -> np.ndarray:
+        """Joint rates ``(..., 3)`` [pan, tilt, roll] rad/s that produce the world-frame angular
+        velocities ``omega`` (``(..., 3)`` rad/s) at ``joints`` (``(..., 3)`` rad): the solution of
+        ``jacobian(joints) @ rates = omega`` in closed form (gimbal-math.md section 5):
+        roll = (cos pan, sin pan, 0) . omega / cos tilt, tilt = (-sin pan, cos pan, 0) . omega,
+        pan = omega_z + roll sin tilt. Rows with ``|cos tilt| <= singular_tol`` (gimbal lock, J
+        singular) are NaN. Broadcasts ``joints`` against ``omega``.
+        """
+        j = GimbalKinematics._joints(joints)
+        try:
+            w = np.asarray(omega, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"omega must be an array (..., 3) of rad/s; got {omega!r}") from exc
+        if w.ndim == 0 or w.shape[-1] != 3:
+            raise ValueError(f"omega must have shape (..., 3) (world-frame rad/s); got shape {w.shape}")
+        p, t = j[..., 0], j[..., 1]
+        cp, sp, ct, st = np.cos(p), np.sin(p), np.cos(t), np.sin(t)
+        wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+        ok = np.abs(ct) > singular_tol
+        ct_s = np.where(ok, ct, 1.0)
+        r = (cp * wx + sp * wy) / ct_s          # (cos p, sin p, 0) . omega = r cos t
+        q_t = -sp * wx + cp * wy                # tilt rate: (-sin p, cos p, 0) . omega
+        pz = wz + r * st                        # pan rate: omega_z = pdot - r sin t
+        out = np.stack(np.broadcast_arrays(pz, q_t, r), axis=-1)
+        if not ok.all():
+            out = np.where(ok[..., None], out, np.nan)
+        return out
 
     # ----------------------------------------------------------------------------------------
     # forward
@@ -617,20 +646,7 @@ class GimbalKinematics:
 
     def _world_error(self, joints, u):
         """Rotation vectors e (world frame) with target = exp(e) * R(joints)."""
-        f = self.forward(joints)
-        fw, fx, fy, fz = f[:, 0], -f[:, 1], -f[:, 2], -f[:, 3]  # conjugate
-        uw, ux, uy, uz = u
-        w = uw * fw - ux * fx - uy * fy - uz * fz
-        x = uw * fx + ux * fw + uy * fz - uz * fy
-        y = uw * fy - ux * fz + uy * fw + uz * fx
-        z = uw * fz + ux * fy - uy * fx + uz * fw
-        v = np.stack((x, y, z), axis=-1)
-        sgn = np.where(w < 0, -1.0, 1.0)
-        v *= sgn[:, None]
-        vn = np.linalg.norm(v, axis=-1)
-        ang = 2.0 * np.arctan2(vn, np.abs(w))
-        scale = np.where(vn > 0, ang / np.where(vn > 0, vn, 1.0), 2.0)
-        return v * scale[:, None]
+        return quat_to_rotvec(quat_multiply(u, quat_conjugate(self.forward(joints))))
 
     @staticmethod
     def _jacobian(joints):

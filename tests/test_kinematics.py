@@ -513,3 +513,34 @@ def test_jacobian_matches_numerical_derivative(kin):
         dq = rt.quat_multiply(kin.forward(dj), rt.quat_conjugate(q0))
         omega = 2.0 * dq[:, 1:] * np.sign(dq[:, :1]) / h
         np.testing.assert_allclose(omega, jac[:, :, k], atol=1e-5)
+
+
+def test_joint_rates_invert_the_jacobian(kin):
+    rng = np.random.default_rng(18)
+    joints = rng.uniform(-3, 3, size=(200, 3))
+    omega = rng.normal(size=(200, 3))
+    rates = kin.joint_rates(joints, omega)
+    assert rates.shape == (200, 3)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", kin.jacobian(joints), rates), omega,
+                               rtol=0, atol=1e-12 / np.abs(np.cos(joints[:, 1])).min())
+    np.testing.assert_allclose(rates, np.linalg.solve(kin.jacobian(joints), omega[:, :, None])[:, :, 0],
+                               rtol=1e-9, atol=1e-9)
+    # the joint-space rates of a known motion come back (through the angular velocity of forward)
+    qdot_true = rng.normal(size=(200, 3))
+    h = 1e-6
+    qp, qm = kin.forward(joints + h * qdot_true), kin.forward(joints - h * qdot_true)
+    w = rt.angular_velocity(kin.forward(joints), (qp - qm) / (2 * h))
+    np.testing.assert_allclose(kin.joint_rates(joints, w), qdot_true, atol=1e-6)
+    # broadcasting one pose against many omegas, and the static call
+    np.testing.assert_array_equal(GimbalKinematics.joint_rates(joints[0], omega),
+                                  kin.joint_rates(np.broadcast_to(joints[0], (200, 3)), omega))
+
+
+def test_joint_rates_are_nan_at_the_pole_and_validate():
+    kin = GimbalKinematics()
+    out = kin.joint_rates([[0.3, np.pi / 2, 0.1], [0.3, 0.2, 0.1]], [[0.1, 0.2, 0.3], [0.1, 0.2, 0.3]])
+    assert np.isnan(out[0]).all() and np.isfinite(out[1]).all()
+    with pytest.raises(ValueError, match=r"omega must have shape \(\.\.\., 3\)"):
+        kin.joint_rates([0.0, 0.0, 0.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match=r"joints must be finite"):
+        kin.joint_rates([0.0, np.nan, 0.0], [1.0, 2.0, 3.0])
