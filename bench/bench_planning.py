@@ -36,6 +36,7 @@ import numpy as np
 
 from gimbalctl.errors import GimbalLockWarning
 from gimbalctl.kinematics import GimbalKinematics
+from gimbalctl import rotation as rt
 from gimbalctl import trajectory as T
 from gimbalctl.trajfile import chain_quat_from_euler_rad
 
@@ -52,7 +53,8 @@ def qx(a):
 
 def pole_pass(g_deg, rho_deg=-90.0):
     """Rx(g) Ry(theta) Rx(rho), theta 80 -> 100 deg (gimbal-math.md section 6), roll offset keeps roll in range."""
-    mk = lambda th: T._qmul(T._qmul(qx(math.radians(g_deg)), E(0, th, 0)), qx(math.radians(rho_deg)))
+    mk = lambda th: rt.quat_multiply(rt.quat_multiply(qx(math.radians(g_deg)), E(0, th, 0)),
+                                     qx(math.radians(rho_deg)))
     return mk(80.0), mk(100.0)
 
 
@@ -109,7 +111,7 @@ def main(argv=None):
     viol_ours_total = viol_tp_total = 0
     for name, qa, qb in paths:
         s = np.linspace(0.0, 1.0, N)
-        quats = T._slerp_rows(np.repeat(qa[None], N, 0), np.repeat(qb[None], N, 0), s)
+        quats = rt.slerp(qa, qb, s)
         joints = kin.inverse(quats, near=np.zeros(3))
         cs = CubicSpline(s, joints, bc_type="not-a-knot")
         d1 = cs(s, 1)

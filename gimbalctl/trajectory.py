@@ -47,7 +47,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gimbalctl import lock as _lock
+from gimbalctl import rotation as rt
 from gimbalctl.errors import GimbalLockRefused, GimbalLockWarning
+from gimbalctl.kinematics import GimbalKinematics
 
 log = logging.getLogger(__name__)
 
@@ -164,67 +166,14 @@ class Trajectory:
         i, tau, _ = self._locate(t_s)
         if len(self.times) == 1:
             return self.quats[0].copy()
-        return _slerp_rows(self.quats[i][None], self.quats[i + 1][None], np.array([tau]))[0]
+        # stored quats are kinematics.forward output (unit) or NaN placeholders: no re-validation
+        return rt.slerp(self.quats[i], self.quats[i + 1], np.array(tau), assume_valid=True)
 
     def limit_ratios(self):
         """(peak |qdot|/vmax, peak |qddot|/amax), each (3,), over the output samples."""
         v = np.abs(self.joint_velocities).max(axis=0) / self.max_velocity
         a = np.abs(self.joint_accelerations).max(axis=0) / self.max_accel
         return v, a
-
-
-# ---------------------------------------------------------------------------------- quaternion helpers
-# Small vectorised helpers (scalar-first, Hamilton) kept local so the planner's hot loops avoid the
-# shape validation of the public rotation API.
-def _qmul(p, q):
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    return np.stack([pw * qw - px * qx - py * qy - pz * qz,
-                     pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw], axis=-1)
-
-
-def _qconj(q):
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def _qlog(q):
-    """Half-angle rotation vector (..., 3) of unit q: q = exp(v) = (cos|v|, sin|v| v/|v|)."""
-    v = q[..., 1:]
-    n = np.linalg.norm(v, axis=-1)
-    ang = np.arctan2(n, q[..., 0])
-    scale = np.where(n > 1e-12, ang / np.where(n > 1e-12, n, 1.0), 1.0)
-    return v * scale[..., None]
-
-
-def _qexp(v):
-    n = np.linalg.norm(v, axis=-1)
-    s = np.where(n > 1e-12, np.sin(n) / np.where(n > 1e-12, n, 1.0), 1.0)
-    return np.concatenate([np.cos(n)[..., None], v * s[..., None]], axis=-1)
-
-
-def _slerp_rows(q0, q1, h, shortest=True):
-    """Row-wise slerp: q0, q1 (n,4), h (n,) -> (n,4); on the short arc unless shortest=False (squad)."""
-    d = np.sum(q0 * q1, axis=-1)
-    if shortest:
-        q1 = np.where(d[:, None] < 0, -q1, q1)
-        d = np.abs(d)
-    theta = np.arccos(np.clip(d, -1.0, 1.0))
-    st = np.sin(theta)
-    small = st < 1e-9
-    st_safe = np.where(small, 1.0, st)
-    a = np.where(small, 1.0 - h, np.sin((1.0 - h) * theta) / st_safe)
-    b = np.where(small, h, np.sin(h * theta) / st_safe)
-    out = a[:, None] * q0 + b[:, None] * q1
-    return out / np.linalg.norm(out, axis=-1, keepdims=True)
-
-
-def _quat_angle(p, q):
-    """Geodesic angle (rad) between unit quaternions, q == -q; accurate for tiny angles (no arccos)."""
-    sgn = np.where(np.sum(p * q, axis=-1) < 0, -1.0, 1.0)[..., None]
-    q = q * sgn
-    return 4.0 * np.arctan2(np.linalg.norm(q - p, axis=-1), np.linalg.norm(q + p, axis=-1))
 
 
 # ------------------------------------------------------------------------------ time parameterisation
@@ -511,23 +460,6 @@ def _forward(K, G, B, two_h):
 
 
 # ------------------------------------------------------------------------------------- path building
-def _joint_rates_from_omega(joints, omega):
-    """Solve omega = J(q) qdot for qdot (N,3); J columns: pan axis e_z, tilt axis Rz(pan) e_y, roll axis
-    Rz(pan) Ry(tilt) e_x (gimbal-math.md section 5). Rows with |cos tilt| < 1e-9 return NaN."""
-    p, t = joints[:, 0], joints[:, 1]
-    cp, sp, ct, st = np.cos(p), np.sin(p), np.cos(t), np.sin(t)
-    wx, wy, wz = omega[:, 0], omega[:, 1], omega[:, 2]
-    # closed-form inverse: roll rate r from the component along the tilt-perpendicular horizontal axis
-    ok = np.abs(ct) > 1e-9
-    ct_s = np.where(ok, ct, 1.0)
-    r = (cp * wx + sp * wy) / ct_s          # (cos p, sin p, 0) . omega = r cos t
-    q_t = -sp * wx + cp * wy                # tilt rate: (-sin p, cos p, 0) . omega
-    pz = wz + r * st                        # pan rate: omega_z = pdot - r sin t
-    out = np.stack([pz, q_t, r], axis=1)
-    out[~ok] = np.nan
-    return out
-
-
 def _parameter_and_tangents(path, kk, hh, quats, joints):
     """Path parameter s (n,) and per-interval Hermite tangents m0, m1 (n-1, 3) = dq/ds at both ends.
 
@@ -561,8 +493,8 @@ def _parameter_and_tangents(path, kk, hh, quats, joints):
         qp = np.where(np.sum(qp * qc, axis=1, keepdims=True) < 0, -qp, qp)
         qm = np.where(np.sum(qm * qc, axis=1, keepdims=True) < 0, -qm, qm)
         qdot = (qp - qm) / (2 * eps)
-        omega = 2.0 * _qmul(qdot, _qconj(qc))[:, 1:]
-        rates = _joint_rates_from_omega(j2, omega)
+        omega = rt.angular_velocity(qc, qdot)
+        rates = GimbalKinematics.joint_rates(j2, omega)      # NaN at the pole: the line is used there
         m = len(idx)
         t0, t1 = rates[:m], rates[m:]
         bad0, bad1 = np.isnan(t0).any(axis=1), np.isnan(t1).any(axis=1)
@@ -578,27 +510,32 @@ class _Path:
         self.q = quats_wp                      # (M, 4) canonicalised waypoints
         self.interpolation = interpolation
         M = len(quats_wp)
-        self.angles = _quat_angle(quats_wp[:-1], quats_wp[1:]) if M > 1 else np.zeros(0)
+        self.angles = rt.quat_angle(quats_wp[:-1], quats_wp[1:]) if M > 1 else np.zeros(0)
         if interpolation == "smooth" and M > 2:
             qi = quats_wp
             ctrl = qi.copy()
-            inv = _qconj(qi[1:-1])
-            l_next = _qlog(_qmul(inv, qi[2:]))
-            l_prev = _qlog(_qmul(inv, qi[:-2]))
-            ctrl[1:-1] = _qmul(qi[1:-1], _qexp(-(l_next + l_prev) / 4.0))
+            inv = rt.quat_conjugate(qi[1:-1])
+            l_next = rt.quat_log(rt.quat_multiply(inv, qi[2:]))
+            l_prev = rt.quat_log(rt.quat_multiply(inv, qi[:-2]))
+            ctrl[1:-1] = rt.quat_multiply(qi[1:-1], rt.quat_exp(-(l_next + l_prev) / 4.0))
             self.ctrl = ctrl
         else:
             self.ctrl = None
 
     def evaluate(self, k, h):
-        """Orientations (n,4) at segment indices k (n,) and local parameters h (n,)."""
+        """Orientations (n,4) at segment indices k (n,) and local parameters h (n,).
+
+        The waypoints and control points are unit and finite (checked in :func:`plan`), and this runs
+        in the refinement loops, so the slerps skip re-validation (``assume_valid``).
+        """
         q0, q1 = self.q[k], self.q[k + 1]
-        base = _slerp_rows(q0, q1, h)
+        h = np.asarray(h, dtype=float)
+        base = rt.slerp(q0, q1, h, assume_valid=True)
         if self.ctrl is None:
             return base
         # squad: the inner slerps must not flip sign, or the curve jumps where an angle passes 90 deg
-        inner = _slerp_rows(self.ctrl[k], self.ctrl[k + 1], h, shortest=False)
-        return _slerp_rows(base, inner, 2.0 * h * (1.0 - h), shortest=False)
+        inner = rt.slerp(self.ctrl[k], self.ctrl[k + 1], h, shortest=False, assume_valid=True)
+        return rt.slerp(base, inner, 2.0 * h * (1.0 - h), shortest=False, assume_valid=True)
 
 
 def _initial_samples(path: _Path, moving):
@@ -776,7 +713,7 @@ def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
         jd = je + lam * (jx - je)
         qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
         ref = quats0[a - 1:b + 2]
-        dev = 2.0 * np.arccos(np.clip(np.abs(qd @ ref.T).max(axis=1), 0.0, 1.0))
+        dev = rt.quat_angle(qd[:, None, :], ref[None, :, :]).min(axis=1)
         max_dev = max(max_dev, float(dev.max()))
         ST[-1][-1] = True                         # stop at the keyhole entry
         K.append(np.full(len(jd), -1)); H.append(np.zeros(len(jd))); Qs.append(qd); J.append(jd)
@@ -809,7 +746,7 @@ def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
                 jd = joints[i] + lam * (joints[i + 1] - joints[i])
                 qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
                 ref = quats[i:i + 2]
-                dev = 2.0 * np.arccos(np.clip(np.abs(qd @ ref.T).max(axis=1), 0.0, 1.0))
+                dev = rt.quat_angle(qd[:, None, :], ref[None, :, :]).min(axis=1)
                 jump_dev = max(jump_dev, float(dev.max()))
                 K2.append(np.full(len(jd), -1)); H2.append(np.zeros(len(jd))); Q2.append(qd); J2.append(jd)
                 S2.append(np.zeros(len(jd), dtype=bool))
