@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from gimbalctl.errors import TrajectoryFileError
+from gimbalctl.rotation import euler_to_quat
 from gimbalctl.trajectory import Waypoint
 
 __all__ = ["TrajectorySpec", "load_trajectory", "chain_quat_from_euler_rad", "NORM_TOLERANCE"]
@@ -67,16 +68,12 @@ class TrajectorySpec:
 
 
 def chain_quat_from_euler_rad(pan: float, tilt: float, roll: float) -> np.ndarray:
-    """Quaternion (w, x, y, z) of the gimbal chain R = Rz(pan) @ Ry(tilt) @ Rx(roll), angles in radians."""
-    cz, sz = math.cos(pan / 2), math.sin(pan / 2)
-    cy, sy = math.cos(tilt / 2), math.sin(tilt / 2)
-    cx, sx = math.cos(roll / 2), math.sin(roll / 2)
-    return np.array([
-        cz * cy * cx + sz * sy * sx,
-        cz * cy * sx - sz * sy * cx,
-        cz * sy * cx + sz * cy * sx,
-        sz * cy * cx - cz * sy * sx,
-    ])
+    """Quaternion (w, x, y, z) of the gimbal chain R = Rz(pan) @ Ry(tilt) @ Rx(roll), angles in radians.
+
+    ``rotation.euler_to_quat([pan, tilt, roll], "ZYX")`` (bit-identical to ``GimbalKinematics.forward``);
+    kept as a name for the callers of this module.
+    """
+    return euler_to_quat(np.array([pan, tilt, roll], dtype=float), "ZYX")
 
 
 def _fail(path, where: str, msg: str):
@@ -193,7 +190,7 @@ def _load_toml(path: Path, text: str) -> TrajectorySpec:
             q = _unit_quat(path, where, "quat", q, wp["quat"])
         else:
             e = np.radians(_numbers(path, where, "euler_deg", wp["euler_deg"], 3))
-            q = chain_quat_from_euler_rad(*e)
+            q = euler_to_quat(e, "ZYX")
         t = duration = None
         if "t" in wp and "duration" in wp:
             _fail(path, where, f"both 't' = {wp['t']!r} and 'duration' = {wp['duration']!r}: give at most one")
@@ -239,7 +236,9 @@ def _load_csv(path: Path, text: str) -> TrajectorySpec:
     if len(rows) < 2:
         _fail(path, f"line {header_line}", "no data lines after the header")
     ncol = len(header)
-    waypoints: list[Waypoint] = []
+    quats: list[np.ndarray] = []
+    eulers_deg: list[list[float]] = []
+    stamps: list[tuple[float, str]] = []
     prev_t = None
     for lineno, line in rows[1:]:
         where = f"line {lineno}"
@@ -262,8 +261,11 @@ def _load_csv(path: Path, text: str) -> TrajectorySpec:
             _fail(path, where, f"column 't' = {cells[0]!r}: times not increasing (previous t = {prev_t:g})")
         prev_t = t
         if kind == "quat":
-            q = _unit_quat(path, where, "w,x,y,z", np.array(vals[1:]), ",".join(cells[1:]))
+            quats.append(_unit_quat(path, where, "w,x,y,z", np.array(vals[1:]), ",".join(cells[1:])))
         else:
-            q = chain_quat_from_euler_rad(*np.radians(vals[1:]))
-        waypoints.append(Waypoint(quat=q, t=t, label=f"line {lineno}"))
+            eulers_deg.append(vals[1:])
+        stamps.append((t, f"line {lineno}"))
+    if kind == "euler":
+        quats = euler_to_quat(np.radians(eulers_deg), "ZYX")   # [pan, tilt, roll] of every line at once
+    waypoints = [Waypoint(quat=q, t=t, label=label) for q, (t, label) in zip(quats, stamps)]
     return TrajectorySpec(name=path.stem, interpolation="smooth", waypoints=waypoints, source=path)
