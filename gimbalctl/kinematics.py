@@ -177,6 +177,19 @@ class GimbalKinematics:
         tilt = j[..., 1]
         return np.abs(np.mod(tilt, np.pi) - 0.5 * np.pi)
 
+    @staticmethod
+    def orientation_lock_margin(q) -> np.ndarray:
+        """Lock margin (rad, ``(...)``) of orientations ``q`` (``(..., 4)`` scalar-first ``(w, x, y, z)``,
+        any non-zero norm): :meth:`lock_margin` of their IK solutions, which is the same for both
+        branches and every turn copy (pi/2 - |tilt| of branch A), so no IK and no limits are needed.
+        Uses branch A's atan2 tilt (full precision up to the pole). Raises ``ValueError`` for a bad q.
+        """
+        arr = validate_quat(q, "q")
+        flat = arr.reshape(-1, 4)
+        flat = flat / np.max(np.abs(flat), axis=1, keepdims=True)  # homogeneous: no overflow
+        tilt = GimbalKinematics._branch_a(flat)[1]
+        return (0.5 * np.pi - np.abs(tilt)).reshape(arr.shape[:-1])
+
     def jacobian(self, joints) -> np.ndarray:
         """World-frame Jacobian ``(..., 3, 3)``: omega = J @ joint_rates, columns = the pan, tilt and
         roll axes in the world frame (gimbal-math.md section 5); det J = -cos(tilt)."""
@@ -222,7 +235,9 @@ class GimbalKinematics:
 
         ``joints`` is ``(..., 3)`` [pan, tilt, roll] rad. The sign is that of the product of the joint
         half-angle quaternions (not canonicalised), so a continuous joint path gives a continuous
-        quaternion path.
+        quaternion path. This is ``rotation.euler_to_quat(joints, "ZYX")`` written out in closed form
+        (bit-identical, tested): it runs on every control tick and on every planner output, where the
+        generic product of three elementary quaternions is about 1.5x slower.
         """
         j = self._joints(joints)
         h = 0.5 * j

@@ -3,8 +3,8 @@
 The lock margin of a joint state is ``kinematics.lock_margin(joints)`` = pi/2 - |tilt| (tilt folded into
 [-pi/2, pi/2]): the angle between the roll axis and the pan axis, 0 at gimbal lock (tilt = +-90 deg). The
 margin of an *orientation* is the same number and does not depend on the IK branch:
-``orientation_lock_margin(q)`` = pi/2 - asin(|R20|) with R20 = 2(xz - wy), quaternions scalar-first
-(w, x, y, z).
+``orientation_lock_margin(q)`` = pi/2 - |tilt| of IK branch A, quaternions scalar-first (w, x, y, z)
+(``GimbalKinematics.orientation_lock_margin``: the tilt formula lives in the kinematics only).
 
 ``analyse(times, joints, velocities, ...)`` gives a :class:`LockReport`: the minimum margin, when it happens,
 every window of time spent inside ``threshold_rad`` with its minimum margin and peak joint rates.
@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gimbalctl.kinematics import GimbalKinematics
+
 log = logging.getLogger(__name__)
 
 __all__ = ["LockReport", "LockWindow", "analyse", "orientation_lock_margin", "ON_LOCK_POLICIES"]
@@ -28,12 +30,9 @@ ON_LOCK_POLICIES = ("warn", "error", "avoid")
 
 
 def orientation_lock_margin(quats) -> np.ndarray:
-    """Lock margin (rad) of orientations (..., 4) scalar-first (w, x, y, z): pi/2 - |tilt| of either IK branch."""
-    q = np.asarray(quats, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    r20 = np.clip(2.0 * (x * z - w * y), -1.0, 1.0)
-    return math.pi / 2 - np.arcsin(np.abs(r20))
+    """Lock margin (rad) of orientations (..., 4) scalar-first (w, x, y, z): pi/2 - |tilt| of either IK branch
+    (see ``GimbalKinematics.orientation_lock_margin``)."""
+    return GimbalKinematics.orientation_lock_margin(quats)
 
 
 @dataclass

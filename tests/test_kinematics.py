@@ -544,3 +544,29 @@ def test_joint_rates_are_nan_at_the_pole_and_validate():
         kin.joint_rates([0.0, 0.0, 0.0], [1.0, 2.0])
     with pytest.raises(ValueError, match=r"joints must be finite"):
         kin.joint_rates([0.0, np.nan, 0.0], [1.0, 2.0, 3.0])
+
+
+def test_forward_is_the_zyx_euler_chain_bit_for_bit():
+    # forward is rotation.euler_to_quat(joints, "ZYX") written out; the products of the elementary
+    # quaternions' zeros are exact, so the two agree to the last bit
+    rng = np.random.default_rng(21)
+    joints = np.concatenate([rng.uniform(-7, 7, size=(5000, 3)),
+                             np.radians(rng.integers(-360, 361, size=(2000, 3)).astype(float))])
+    np.testing.assert_array_equal(GimbalKinematics().forward(joints), rt.euler_to_quat(joints, "ZYX"))
+
+
+def test_orientation_lock_margin_is_the_joint_margin_to_full_precision():
+    rng = np.random.default_rng(22)
+    joints = rng.uniform(-7, 7, size=(20000, 3))
+    joints[:2000, 1] = rng.choice([-1.0, 1.0], 2000) * np.pi / 2 + rng.normal(size=2000) * 1e-9  # near the pole
+    kin = GimbalKinematics()
+    q = kin.forward(joints)
+    np.testing.assert_allclose(kin.orientation_lock_margin(q), kin.lock_margin(joints), rtol=0, atol=2e-15)
+    # either branch, either sign, any norm, any batch shape
+    other = joints + np.array([np.pi, 0.0, np.pi]) * [1, 0, 1]
+    other[:, 1] = np.pi - joints[:, 1]
+    np.testing.assert_allclose(kin.orientation_lock_margin(-3.0 * kin.forward(other)).reshape(-1),
+                               kin.lock_margin(joints), rtol=0, atol=2e-15)
+    assert kin.orientation_lock_margin(q.reshape(100, 200, 4)).shape == (100, 200)
+    with pytest.raises(ValueError, match=r"non-zero quaternion"):
+        kin.orientation_lock_margin([0.0, 0.0, 0.0, 0.0])
