@@ -24,6 +24,7 @@ servos answer.  Dispatch follows the e-manual:
 
 from __future__ import annotations
 
+import math
 import threading
 import tomllib
 from dataclasses import dataclass, field
@@ -38,7 +39,7 @@ from .protocol import (
     CorruptPacket, Packet, PacketParser, build_fast_status, build_status, build_status_fast,
     build_status_u32,
 )
-from .servo import VirtualServo
+from .servo import _EPOCH, _S32, VirtualServo
 
 __all__ = ["ServoSpec", "SimulatedBus", "DEFAULT_BUS_TOML"]
 
@@ -93,6 +94,8 @@ class SimulatedBus:
         self.lock = threading.RLock()
         self._parser = PacketParser()
         self.stats = {"rx_packets": 0, "rx_corrupt": 0, "tx_packets": 0}
+        #: (baud, epoch, time, listening servos, {id: servo} or None if an ID is shared)
+        self._lcache = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -171,19 +174,19 @@ class SimulatedBus:
             inst = pkt[1]
             if pkt[0] == BROADCAST_ID and (inst == INST_SYNC_WRITE or inst == INST_SYNC_READ) \
                     and pkt.__class__ is Packet:
-                stats = self.stats
-                stats["rx_packets"] += 1
-                listening = self._listening(baud, now)
+                self.stats["rx_packets"] += 1
+                c = self._lcache
+                if c is None or c[0] != baud or c[1] != _EPOCH[0] or now < c[2]:
+                    c = self._listen_cache(baud, now)
+                listening = c[3]
                 for s in listening:
-                    s.advance(now)
+                    if now > s._t:
+                        s.advance(now)
                     s._last_comm = now
                 if inst == INST_SYNC_WRITE:
-                    self._sync_write(pkt[2], listening, now)
+                    self._sync_write(pkt[2], listening, now, c[4])
                     return b""
-                out: list = []
-                self._sync_read(pkt[2], listening, now, out)
-                stats["tx_packets"] += len(out)
-                return b"".join([r[1] for r in out])
+                return self._sync_read_bytes(pkt[2], now, c[4], listening)
         out = self._run_packets(pkts, baud, now)
         if not out:
             return b""
@@ -235,6 +238,17 @@ class SimulatedBus:
                 self.stats["rx_packets"] += 1
                 self._dispatch(pkt, baud, now, out)
         return out
+
+    def _listen_cache(self, baud: int, now: float):
+        """Listening servos and the ID map, cached while no servo's ID, Baud Rate or boot
+        silence can have changed (servo._EPOCH) and no disconnect/reconnect happened; not
+        cached while a servo is still silent after a reboot."""
+        listening = self._listening(baud, now)
+        by_id = {s.mem[7]: s for s in listening}
+        c = (baud, _EPOCH[0], now, listening, by_id if len(by_id) == len(listening) else None)
+        silent = any(now < s.silent_until for s in self._servos)
+        self._lcache = None if silent else c
+        return c
 
     def _listening(self, baud: int, now: float):
         disc = self.faults._disconnected
@@ -349,12 +363,22 @@ class SimulatedBus:
             else:
                 answer(ERR_INSTRUCTION)
 
-    def _sync_write(self, prm: bytes, listening, now: float) -> None:
+    def _sync_write(self, prm: bytes, listening, now: float, by_id=None) -> None:
+        """Sync Write to the (already advanced) listening servos; ``by_id`` maps ID -> servo
+        when no ID is shared."""
         if len(prm) < 4:
             return
         addr = prm[0] | (prm[1] << 8)
         n = prm[2] | (prm[3] << 8)
         if n == 0 or (len(prm) - 4) % (n + 1):
+            return
+        if addr == 116 and n == 4 and by_id is not None:  # Goal Position, the streaming case
+            unpack = _S32.unpack_from
+            get = by_id.get
+            for k in range(4, len(prm), 5):
+                s = get(prm[k])
+                if s is not None:
+                    s._write_goal_value(unpack(prm, k + 1)[0], now)
             return
         goal_fast = addr == 116 and n == 4
         for k in range(4, len(prm), n + 1):
@@ -365,6 +389,46 @@ class SimulatedBus:
                         s._write_goal_position(prm[k + 1:k + 5], now)
                     else:
                         s.write(addr, prm[k + 1:k + 1 + n], now)
+
+    def _sync_read_bytes(self, prm: bytes, now: float, by_id, listening) -> bytes:
+        """Sync Read reply bytes (one status packet per listed servo that answers), for the
+        hot path of :meth:`process` (no faults pending)."""
+        if len(prm) < 5:
+            return b""
+        addr = prm[0] | (prm[1] << 8)
+        n = prm[2] | (prm[3] << 8)
+        out = []
+        if addr == 132 and n == 4 and by_id is not None:
+            # Present Position (always readable, servos already advanced): evaluated here from
+            # the motion segments, packet from a cached header CRC
+            get = by_id.get
+            for dev_id in prm[4:]:
+                s = get(dev_id)
+                if s is None:
+                    continue
+                mem = s.mem
+                if not mem[68]:
+                    continue
+                segs = s._segs
+                if len(segs) == 1 or segs[1][0] > now:
+                    t0, p, v0, a = segs[0]
+                else:
+                    i = len(segs) - 1
+                    while i > 0 and segs[i][0] > now:
+                        i -= 1
+                    t0, p, v0, a = segs[i]
+                dt = now - t0
+                if dt > 0:
+                    p += v0 * dt + 0.5 * a * dt * dt
+                pi = math.floor(p + 0.5)
+                _S32.pack_into(mem, 132, pi)
+                out.append(build_status_u32(dev_id, 0x80 if mem[70] else 0, pi))
+        else:
+            pairs: list = []
+            self._sync_read(prm, listening, now, pairs)
+            out = [r[1] for r in pairs]
+        self.stats["tx_packets"] += len(out)
+        return b"".join(out)
 
     def _sync_read(self, prm: bytes, listening, now: float, out: list) -> None:
         if len(prm) < 5:

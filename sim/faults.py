@@ -48,12 +48,14 @@ class FaultInjector:
     def disconnect(self, id: int) -> None:
         """The servo stops hearing and answering the bus (it keeps moving on its own)."""
         self._disconnected.add(self._bus.servo(id))
+        self._bus._lcache = None
 
     def reconnect(self, id: int) -> None:
         """Undo :meth:`disconnect` (look-up by the id the servo had when disconnected)."""
         for s in list(self._disconnected):
             if s.id == id:
                 self._disconnected.discard(s)
+                self._bus._lcache = None
                 return
         raise KeyError(f"reconnect: servo id {id} is not disconnected")
 
@@ -75,6 +77,7 @@ class FaultInjector:
         self._drop.clear()
         self._corrupt.clear()
         self._disconnected.clear()
+        self._bus._lcache = None
         self.latency_s = 0.0
 
     # --- used by the bus

@@ -16,6 +16,7 @@ stuffed, because the SDK reads them raw.
 from __future__ import annotations
 
 import struct
+from array import array
 from typing import NamedTuple
 
 __all__ = [
@@ -102,7 +103,10 @@ def _make_word_table() -> list[int]:
     return w
 
 
-_WORD_TABLE = _make_word_table()
+#: As a packed array (128 KiB, contiguous) rather than a list of 65536 int objects (~2.5 MB
+#: scattered): inside a real SDK round trip the list's entries are mostly out of cache and a
+#: lookup costs a cache miss or two; the array stays cache-resident.
+_WORD_TABLE = array("H", _make_word_table())
 
 
 def crc16(data, crc: int = 0) -> int:
@@ -130,13 +134,35 @@ def crc16(data, crc: int = 0) -> int:
 _UNPACKERS = [struct.Struct(f"<{k}H").unpack_from for k in range(64)]
 
 
+_PREFIX_STATE: dict = {}  # first 12 bytes of a packet -> word-table state after them
+
+
 def _crc_ok(data: bytes, m: int) -> bool:
-    """True when the CRC-16 of ``data[:m]`` equals the little-endian word at ``data[m]``
-    (no slicing: the word table runs in the byte-swapped state domain, compared at the end)."""
-    half = m >> 1
-    s = 0
+    """True when the CRC-16 of ``data[:m]`` equals the little-endian word at ``data[m]``.
+
+    No slicing of the body: the word table runs in the byte-swapped state domain and is
+    compared at the end.  The state after the first 12 bytes (header, ID, LENGTH, instruction
+    and, for Sync Write/Read, address and data length: the same every cycle of a stream) is
+    memoised, so a 3-servo Sync Write costs 7.5 table steps instead of 13.5.
+    """
     w = _WORD_TABLE
-    for word in (_UNPACKERS[half] if half < 64 else struct.Struct(f"<{half}H").unpack_from)(data):
+    if m >= 16:
+        pre = data[:12]
+        s = _PREFIX_STATE.get(pre)
+        if s is None:
+            s = 0
+            for word in _UNPACKERS[6](data):
+                s = w[s ^ word]
+            if len(_PREFIX_STATE) >= 1024:
+                _PREFIX_STATE.clear()
+            _PREFIX_STATE[pre] = s
+        half = (m - 12) >> 1
+        words = (_UNPACKERS_AT[half] if half < 64 else struct.Struct(f"<{half}H").unpack_from)(
+            data, 12)
+    else:
+        s = 0
+        words = _UNPACKERS[m >> 1](data)
+    for word in words:
         s = w[s ^ word]
     if m & 1:
         crc = ((s & 0xFF) << 8) | (s >> 8)
@@ -145,6 +171,7 @@ def _crc_ok(data: bytes, m: int) -> bool:
     return s == (data[m] << 8) | data[m + 1]
 
 
+_UNPACKERS_AT = _UNPACKERS  # unpack_from(buffer, offset) (same bound methods, named for intent)
 _tuple_new = tuple.__new__
 
 

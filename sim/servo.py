@@ -77,6 +77,9 @@ IN_POSITION_TICKS = 1
 INF = math.inf
 
 _S32 = struct.Struct("<i")
+#: Bumped whenever any servo's ID, Baud Rate or boot silence may have changed (every general
+#: item store, every reboot): the bus caches which servos listen, and by ID, against it.
+_EPOCH = [0]
 _S32X2 = struct.Struct("<ii")
 _SHAPE_TYPE = {"rect": 1, "trap": 3, "tri": 2}
 _S16 = struct.Struct("<h")
@@ -222,6 +225,7 @@ class VirtualServo:
         self._boot(t, rebase=False)
         for name, value in (items or {}).items():
             self.write_item(name, value)
+        _EPOCH[0] += 1
 
     # ------------------------------------------------------------------ basics
     @property
@@ -269,6 +273,7 @@ class VirtualServo:
 
     def _put_item(self, it: Item, value: int) -> None:
         self.mem[it.addr:it.addr + it.size] = it.encode(value)
+        _EPOCH[0] += 1
 
     def _get(self, addr: int) -> int:
         return self.spec.by_addr[addr].decode(self.mem[addr:addr + self.spec.by_addr[addr].size])
@@ -355,10 +360,15 @@ class VirtualServo:
 
     def _start_position_profile(self, t: float, goal: int) -> None:
         segs = self._segs
-        i = len(segs) - 1
-        while i > 0 and segs[i][0] > t:
-            i -= 1
-        t0, p, v, a = segs[i]
+        # the last segment starting at or before t (segments are in time order; after
+        # advance() the current one is first)
+        if len(segs) == 1 or segs[1][0] > t:
+            t0, p, v, a = segs[0]
+        else:
+            i = len(segs) - 1
+            while i > 0 and segs[i][0] > t:
+                i -= 1
+            t0, p, v, a = segs[i]
         dt = t - t0
         if dt > 0:
             p += v * dt + 0.5 * a * dt * dt
@@ -710,23 +720,27 @@ class VirtualServo:
         return 0
 
     def _write_goal_position(self, data: bytes, t: float) -> int:
-        """Fast path of :meth:`write` for a lone 4-byte Goal Position (the streaming case);
-        the same checks and effects as the general path."""
+        """Fast path of :meth:`write` for a lone 4-byte Goal Position (the streaming case)."""
+        return self._write_goal_value(_S32.unpack(data)[0], t)
+
+    def _write_goal_value(self, goal: int, t: float) -> int:
+        """Goal Position := ``goal`` (already decoded) at ``t``, the servo advanced to ``t``:
+        the same checks and effects as the general path of :meth:`write`."""
         mem = self.mem
-        goal = _S32.unpack(data)[0]
-        err = 0
-        if not -1048575 <= goal <= 1048575 or mem[A_BW] == 0xFF:
+        if mem[A_BW] == 0xFF or not -1048575 <= goal <= 1048575:
             err = ERR_DATA_RANGE
-        elif mem[A_MODE] == 3 and not (_S32.unpack_from(mem, A_MINPOS)[0] <= goal
-                                       <= _S32.unpack_from(mem, A_MAXPOS)[0]):
-            err = ERR_DATA_LIMIT
+        elif mem[A_MODE] == 3:
+            hi, lo = _S32X2.unpack_from(mem, A_MAXPOS)  # Max (48) then Min (52) Position Limit
+            err = 0 if lo <= goal <= hi else ERR_DATA_LIMIT
+        else:
+            err = 0
         if err:
             rej = self.rejected_goals
             rej.append((t, goal, err))
             if self.history_limit is not None and len(rej) > self.history_limit:
                 del rej[:max(1, len(rej) // 10)]
             return err
-        mem[A_GPOS:A_GPOS + 4] = data
+        _S32.pack_into(mem, A_GPOS, goal)
         hist = self.goal_history
         hist.append((t, goal))
         if self.history_limit is not None and len(hist) > self.history_limit:
@@ -735,12 +749,33 @@ class VirtualServo:
             if not (mem[A_DRIVE] & 0x08) or self._shutdown_latched():
                 return 0
             self._torque_on(t)
-            mem[A_GPOS:A_GPOS + 4] = data
-        if mem[A_MODE] in (3, 4, 5):
+            _S32.pack_into(mem, A_GPOS, goal)
+        mode = mem[A_MODE]
+        if mode == 3 or mode == 4 or mode == 5:
             segs = self._segs
-            if len(segs) == 1 and segs[0][1] == goal and segs[0][2] == 0.0 and not self._stalled:
-                return 0  # already at rest on this goal
-            self._start_position_profile(t, goal)
+            if len(segs) == 1:
+                t0, p, v, a = segs[0]
+                if p == goal and v == 0.0 and not self._stalled:
+                    return 0  # already at rest on this goal
+            elif segs[1][0] > t:
+                t0, p, v, a = segs[0]
+            else:
+                self._start_position_profile(t, goal)
+                return 0
+            pa, pv = _S32X2.unpack_from(mem, A_PACC)
+            if not pv or not pa or mem[A_DRIVE] & 0x04 or self._stalled:
+                self._start_position_profile(t, goal)
+                return 0
+            # velocity-based trapezoid from the present state (Velocity Override): inline
+            # version of _start_position_profile for the streaming case
+            dt = t - t0
+            if dt > 0:
+                p += v * dt + 0.5 * a * dt * dt
+                v += a * dt
+            vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
+            self._segs, self._prof_end, shape = plan_segments(
+                t, p, v, goal, (pv if pv < vl else vl) * VEL_UNIT_TICKS_S, pa * ACC_UNIT_TICKS_S2)
+            self._prof_type = _SHAPE_TYPE[shape]
         return 0
 
     def _apply(self, vals, t: float) -> None:
@@ -818,6 +853,7 @@ class VirtualServo:
         self._freeze(now)
         self._boot(now)
         self.silent_until = now + self.boot_time_s
+        _EPOCH[0] += 1
 
     def factory_reset(self, option: int, now: float | None = None) -> int:
         """Factory Reset (0xFF all, 0x01 all but ID, 0x02 all but ID and baud), then reboot."""
