@@ -46,7 +46,14 @@ import math
 import numpy as np
 
 from gimbalctl.errors import ConfigError, UnreachableError
-from gimbalctl.rotation import quat_angle, quat_conjugate, quat_multiply, quat_to_rotvec, validate_quat
+from gimbalctl.rotation import (
+    _tie_sign,  # the canonical-sign rule for w == 0, shared with quat_canonical
+    quat_angle,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_rotvec,
+    validate_quat,
+)
 
 __all__ = ["GimbalKinematics", "keyhole_half_angle_rad", "JOINT_NAMES"]
 
@@ -137,13 +144,14 @@ class GimbalKinematics:
     # ----------------------------------------------------------------------------------------
 
     @staticmethod
-    def _joints(joints, name: str = "joints") -> np.ndarray:
+    def _joints(joints, name: str = "joints", what: str = "[pan, tilt, roll] rad") -> np.ndarray:
+        """Finite float array (..., 3); a ValueError names ``name``, ``what`` and the first bad row."""
         try:
             j = np.asarray(joints, dtype=float)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"{name} must be an array (..., 3) of [pan, tilt, roll] rad; got {joints!r}") from exc
+            raise ValueError(f"{name} must be an array (..., 3) of {what}; got {joints!r}") from exc
         if j.ndim == 0 or j.shape[-1] != 3:
-            raise ValueError(f"{name} must have shape (..., 3) [pan, tilt, roll] rad; got shape {j.shape}")
+            raise ValueError(f"{name} must have shape (..., 3) {what}; got shape {j.shape}")
         if not np.all(np.isfinite(j)):
             bad = ~np.isfinite(j).all(axis=-1)
             i = int(np.flatnonzero(bad.reshape(-1))[0])
@@ -207,12 +215,7 @@ class GimbalKinematics:
         singular) are NaN. Broadcasts ``joints`` against ``omega``.
         """
         j = GimbalKinematics._joints(joints)
-        try:
-            w = np.asarray(omega, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"omega must be an array (..., 3) of rad/s; got {omega!r}") from exc
-        if w.ndim == 0 or w.shape[-1] != 3:
-            raise ValueError(f"omega must have shape (..., 3) (world-frame rad/s); got shape {w.shape}")
+        w = GimbalKinematics._joints(omega, "omega", "world-frame angular velocity, rad/s")
         p, t = j[..., 0], j[..., 1]
         cp, sp, ct, st = np.cos(p), np.sin(p), np.cos(t), np.sin(t)
         wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
@@ -702,12 +705,6 @@ class GimbalKinematics:
         err.nearest_joints = np.asarray(joints, dtype=float)
         err.index = index
         raise err
-
-
-def _tie_sign(x, y, z):
-    """Sign making the first non-zero of (x, y, z) positive (for quaternions with w == 0)."""
-    x, y, z = np.asarray(x), np.asarray(y), np.asarray(z)
-    return np.where(x != 0, np.sign(x), np.where(y != 0, np.sign(y), np.where(z != 0, np.sign(z), 1.0)))
 
 
 def keyhole_half_angle_rad(rate_rad_s, max_velocity_rad_s, max_accel_rad_s2):

@@ -30,8 +30,8 @@ ON_LOCK_POLICIES = ("warn", "error", "avoid")
 
 
 def orientation_lock_margin(quats) -> np.ndarray:
-    """Lock margin (rad) of orientations (..., 4) scalar-first (w, x, y, z): pi/2 - |tilt| of either IK branch
-    (see ``GimbalKinematics.orientation_lock_margin``)."""
+    """Lock margin (rad) of orientations (..., 4) scalar-first (w, x, y, z): pi/2 - |tilt| of either IK
+    branch (see ``GimbalKinematics.orientation_lock_margin``)."""
     return GimbalKinematics.orientation_lock_margin(quats)
 
 

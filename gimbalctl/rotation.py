@@ -113,14 +113,8 @@ def _validate(q, name: str):
     norm2 = np.einsum("...i,...i->...", arr, arr)
     if np.isfinite(norm2).all() and (norm2 > 0.0).all():
         return arr, norm2  # fast path: NaN and inf would have propagated into norm2
-    finite = np.isfinite(arr)
-    if not finite.all():
-        bad_rows = ~finite.all(axis=-1)
-        i = _first_bad(bad_rows)
-        bad = arr.reshape(-1, 4)[i]
-        raise ValueError(
-            f"{name} must be finite; got {name}{_fmt_index(arr.shape[:-1], i)} = {bad.tolist()}"
-        )
+    if not np.isfinite(arr).all():
+        _raise_first_nonfinite_row(arr, name)
     zero = ~(norm2 > 0.0)
     if zero.any():
         i = _first_bad(zero)
@@ -153,15 +147,18 @@ def _validate_vectors(v, name: str, size: int = 3) -> np.ndarray:
     arr = _as_float_array(v, name)
     if arr.ndim == 0 or arr.shape[-1] != size:
         raise ValueError(f"{name} must have shape (..., {size}); got shape {arr.shape}")
-    finite = np.isfinite(arr)
-    if not finite.all():
-        bad_rows = ~finite.all(axis=-1)
-        i = _first_bad(bad_rows)
-        raise ValueError(
-            f"{name} must be finite; got {name}{_fmt_index(arr.shape[:-1], i)} = "
-            f"{arr.reshape(-1, size)[i].tolist()}"
-        )
+    if not np.isfinite(arr).all():
+        _raise_first_nonfinite_row(arr, name)
     return arr
+
+
+def _raise_first_nonfinite_row(arr: np.ndarray, name: str):
+    """ValueError naming ``name``, the index and the value of the first row (last axis) with a NaN/inf."""
+    i = _first_bad(~np.isfinite(arr).all(axis=-1))
+    raise ValueError(
+        f"{name} must be finite; got {name}{_fmt_index(arr.shape[:-1], i)} = "
+        f"{arr.reshape(-1, arr.shape[-1])[i].tolist()}"
+    )
 
 
 def _validate_finite(a, name: str) -> np.ndarray:
@@ -187,9 +184,16 @@ def quat_canonical(q) -> np.ndarray:
     rule as scipy's ``canonical=True``).
     """
     u = _unit(q, "q")
-    w, x, y, z = u[..., 0], u[..., 1], u[..., 2], u[..., 3]
-    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
+    w = u[..., 0]
+    flip = (w < 0) | ((w == 0) & (_tie_sign(u[..., 1], u[..., 2], u[..., 3]) < 0))
     return np.where(flip[..., None], -u, u)
+
+
+def _tie_sign(x, y, z):
+    """+1 or -1 making the first non-zero of (x, y, z) positive (+1 when all are zero): the canonical
+    sign of quaternions with w == 0 (shared with the kinematics' sign canonicalisation)."""
+    x, y, z = np.asarray(x), np.asarray(y), np.asarray(z)
+    return np.where(x != 0, np.sign(x), np.where(y != 0, np.sign(y), np.where(z != 0, np.sign(z), 1.0)))
 
 
 def quat_multiply(p, q) -> np.ndarray:

@@ -558,7 +558,8 @@ def test_forward_is_the_zyx_euler_chain_bit_for_bit():
 def test_orientation_lock_margin_is_the_joint_margin_to_full_precision():
     rng = np.random.default_rng(22)
     joints = rng.uniform(-7, 7, size=(20000, 3))
-    joints[:2000, 1] = rng.choice([-1.0, 1.0], 2000) * np.pi / 2 + rng.normal(size=2000) * 1e-9  # near the pole
+    # 2000 poses within ~1e-9 rad of the pole
+    joints[:2000, 1] = rng.choice([-1.0, 1.0], 2000) * np.pi / 2 + rng.normal(size=2000) * 1e-9
     kin = GimbalKinematics()
     q = kin.forward(joints)
     np.testing.assert_allclose(kin.orientation_lock_margin(q), kin.lock_margin(joints), rtol=0, atol=2e-15)
