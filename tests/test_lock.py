@@ -19,6 +19,7 @@ import warnings
 import numpy as np
 import pytest
 
+from gimbalctl import rotation as rt
 from gimbalctl.errors import GimbalLockRefused, GimbalLockWarning
 from gimbalctl.kinematics import GimbalKinematics
 from gimbalctl.lock import LockReport, LockWindow, analyse, orientation_lock_margin
@@ -36,11 +37,7 @@ def qx(angle_rad):
     return np.array([math.cos(angle_rad / 2), math.sin(angle_rad / 2), 0.0, 0.0])
 
 
-def qmul(p, q):
-    pw, px, py, pz = p
-    qw, qx_, qy, qz = q
-    return np.array([pw * qw - px * qx_ - py * qy - pz * qz, pw * qx_ + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx_, pw * qz + px * qy - py * qx_ + pz * qw])
+qmul = rt.quat_multiply   # builds test inputs (quat_multiply itself is tested against scipy)
 
 
 def pass_quat(g_deg, theta_deg, rho_deg=-90.0):
