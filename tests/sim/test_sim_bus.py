@@ -161,6 +161,57 @@ def test_reboot_silence_is_modelled_when_asked():
     assert bus.process(build_instruction(1, 1), BAUD) != b""
 
 
+def test_stream_fast_path_follows_id_baud_disconnect_reboot_and_shared_ids():
+    """The Sync Write / Sync Read hot path caches who listens and by which ID: every change
+    of ID, baud, connection or boot silence must show up on the very next packet."""
+    clock = SimClock()
+    bus = SimulatedBus(clock=clock)
+    ids_of = lambda out: [out[k + 4] for k in range(0, len(out), 15)]  # noqa: E731
+    read = lambda *ids: build_instruction(0xFE, 0x82, bytes((132, 0, 4, 0) + ids))  # noqa: E731
+
+    def goal(pairs):
+        prm = bytes((116, 0, 4, 0)) + b"".join(bytes((i,)) + g.to_bytes(4, "little") for i, g in pairs)
+        return build_instruction(0xFE, 0x83, prm, stuffed=False)
+
+    for s in bus.servos:
+        s.write_item("Torque Enable", 1)
+    assert ids_of(bus.process(read(1, 2, 3), BAUD)) == [1, 2, 3]
+    # ID change through the protocol (torque off first: EEPROM)
+    bus.process(build_instruction(3, 3, bytes((64, 0, 0))), BAUD)
+    bus.process(build_instruction(3, 3, bytes((7, 0, 9))), BAUD)
+    assert ids_of(bus.process(read(1, 2, 3, 9), BAUD)) == [1, 2, 9]
+    bus.process(goal([(9, 2100), (3, 1000)]), BAUD)
+    assert bus.servo(9).goal_history[-1][1] == 2100 and bus.servo(9).read_item("Goal Position") == 2100
+    # two servos sharing an ID: both act on a Sync Write and both answer
+    bus.servo(2).write_item("ID", 1)
+    bus.process(goal([(1, 2222)]), BAUD)
+    assert [s.read_item("Goal Position") for s in bus.servos[:2]] == [2222, 2222]
+    assert ids_of(bus.process(read(1), BAUD)) == [1, 1]
+    bus.servos[1].write_item("ID", 2)
+    # baud change: the servo no longer hears 1 Mbps
+    bus.servo(2).write_item("Baud Rate", 1)  # 57600
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [1, 9]
+    assert ids_of(bus.process(read(1, 2, 9), 57600)) == [2]
+    bus.servo(2).write_item("Baud Rate", 3)
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [1, 2, 9]
+    # disconnect / reconnect
+    bus.faults.disconnect(1)
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [2, 9]
+    bus.process(goal([(1, 1500)]), BAUD)
+    assert bus.servo(1).read_item("Goal Position") == 2222
+    bus.faults.reconnect(1)
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [1, 2, 9]
+    # reboot silence, then back
+    bus.servo(2).boot_time_s = 0.2
+    bus.process(build_instruction(2, 8), BAUD)
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [1, 9]
+    clock.advance(0.2)
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [1, 2, 9]
+    # Status Return Level 0: no sync read answer (checked live, not cached)
+    bus.servo(1).write_item("Status Return Level", 0)
+    assert ids_of(bus.process(read(1, 2, 9), BAUD)) == [2, 9]
+
+
 def test_goal_history_through_sdk_and_sim_port_name():
     clock = SimClock()
     bus = SimulatedBus(clock=clock)
