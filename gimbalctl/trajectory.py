@@ -145,21 +145,16 @@ class Trajectory:
         i, tau, h = self._locate(t_s)
         if len(self.times) == 1:
             return self.joints[0].copy()
-        p0, p1 = self.joints[i], self.joints[i + 1]
-        m0, m1 = self.joint_velocities[i] * h, self.joint_velocities[i + 1] * h
-        t2, t3 = tau * tau, tau * tau * tau
-        return ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + tau) * m0 + (-2 * t3 + 3 * t2) * p1
-                + (t3 - t2) * m1)
+        return _hermite(self.joints[i], self.joints[i + 1], self.joint_velocities[i],
+                        self.joint_velocities[i + 1], h, tau, 0)
 
     def sample_velocity(self, t_s: float) -> np.ndarray:
         """Joint velocities (3,) rad/s at t_s (derivative of :meth:`sample`)."""
         i, tau, h = self._locate(t_s)
         if len(self.times) == 1:
             return np.zeros(3)
-        p0, p1 = self.joints[i], self.joints[i + 1]
-        m0, m1 = self.joint_velocities[i] * h, self.joint_velocities[i + 1] * h
-        t2 = tau * tau
-        return ((6 * t2 - 6 * tau) * (p0 - p1) + (3 * t2 - 4 * tau + 1) * m0 + (3 * t2 - 2 * tau) * m1) / h
+        return _hermite(self.joints[i], self.joints[i + 1], self.joint_velocities[i],
+                        self.joint_velocities[i + 1], h, tau, 1)
 
     def sample_quat(self, t_s: float) -> np.ndarray:
         """Orientation (4,) scalar-first (w, x, y, z) at t_s: slerp between the output samples."""
@@ -776,6 +771,22 @@ def _scaled_tp(tp, seg_slices, factors):
     return TimeParameterisation(x, u, dt, np.concatenate([[0.0], np.cumsum(dt)]))
 
 
+def _hermite(q0, q1, d0, d1, h, tau, order):
+    """Cubic Hermite piece from q0 to q1 over a parameter interval of length h with end derivatives d0,
+    d1 (per unit of the parameter), at tau in [0, 1]: the value (order 0) or its first / second
+    derivative per unit of the parameter (order 1 / 2). Shapes broadcast. The one Hermite evaluation
+    of the output: the uniform grid (_resample) and Trajectory.sample / sample_velocity between its
+    samples, so positions and velocities stay consistent."""
+    t2 = tau * tau
+    if order == 0:
+        t3 = t2 * tau
+        return ((2 * t3 - 3 * t2 + 1) * q0 + (t3 - 2 * t2 + tau) * h * d0 + (-2 * t3 + 3 * t2) * q1
+                + (t3 - t2) * h * d1)
+    if order == 1:
+        return (6 * t2 - 6 * tau) / h * (q0 - q1) + (3 * t2 - 4 * tau + 1) * d0 + (3 * t2 - 2 * tau) * d1
+    return (12 * tau - 6) / (h * h) * (q0 - q1) + (6 * tau - 4) / h * d0 + (6 * tau - 2) / h * d1
+
+
 def _resample(s, q, m0, m1, tp, dwell_at, sample_dt):
     """Uniform time grid output: (times, joints, velocities, accelerations, node_times_with_dwell)."""
     n = len(s)
@@ -816,15 +827,12 @@ def _resample(s, q, m0, m1, tp, dwell_at, sample_dt):
     h = s[i + 1] - s[i]
     ds = np.clip(sd0 * tau_t + 0.5 * ui * tau_t * tau_t, 0.0, h)
     tau = ds / h
-    tau2 = tau * tau
     q0, q1 = q[i], q[i + 1]
     a0, a1 = m0[i], m1[i]
-    hh = h[:, None]
-    tt, t2, t3 = tau[:, None], tau2[:, None], (tau2 * tau)[:, None]
-    pos = ((2 * t3 - 3 * t2 + 1) * q0 + (t3 - 2 * t2 + tt) * hh * a0 + (-2 * t3 + 3 * t2) * q1
-           + (t3 - t2) * hh * a1)
-    d1 = (6 * t2 - 6 * tt) / hh * (q0 - q1) + (3 * t2 - 4 * tt + 1) * a0 + (3 * t2 - 2 * tt) * a1
-    d2 = (12 * tt - 6) / (hh * hh) * (q0 - q1) + (6 * tt - 4) / hh * a0 + (6 * tt - 2) / hh * a1
+    hh, tt = h[:, None], tau[:, None]
+    pos = _hermite(q0, q1, a0, a1, hh, tt, 0)
+    d1 = _hermite(q0, q1, a0, a1, hh, tt, 1)
+    d2 = _hermite(q0, q1, a0, a1, hh, tt, 2)
     vel = d1 * sdot[:, None]
     acc = d2 * (sdot * sdot)[:, None] + d1 * ui[:, None]
     vel[in_dwell] = 0.0
