@@ -24,13 +24,17 @@ The streaming loop (:meth:`Gimbal.execute`), one cycle at each absolute deadline
 Before the trajectory, a pre-move (``trajectory.plan_joint_move``: straight line in joint space,
 speed and acceleration bounded) brings the gimbal from wherever it is to the first sample; after it,
 a short settle phase holds the final goal until the error is below ``settle_tol_deg`` (at most
-``settle_s``). On KeyboardInterrupt or any fault: the healthy axes decelerate from their present
-velocity within the acceleration limits and hold, a faulted axis holds where it is, the record (if
-asked) is saved, and the exception is re-raised. While streaming, "present velocity" is the commanded
-one (the last goal step / period), continued from the last goal sent: Present Velocity of a servo
-following 10 ms goal steps is jumpy, and starting from the present position (one look-ahead step
-behind) would jerk the axis backwards. The stop is open loop (sync writes only), so it also works when
-a servo has stopped answering.
+``settle_s``). On KeyboardInterrupt or any fault: each healthy axis decelerates on its own at its
+acceleration limit and holds, a faulted axis holds where it is, the record (if asked) is saved, and the
+exception is re-raised. While streaming, the stop starts from the last goal sent at the trajectory's own
+planned velocity for that goal's time (``Trajectory.sample_velocity``): Present Velocity of a servo
+following 10 ms goal steps is jumpy, starting from the present position (one look-ahead step behind)
+would jerk the axis backwards, and the last goal step is no measure of speed after an overrun (the
+catch-up goal is several periods ahead). A planned state can stop inside the limits at the acceleration
+limit, so the stop never needs the limit as a clip. The stop is open loop (sync writes only), so it
+also works when a servo has stopped answering; its record rows carry clock times and the measured
+joints (NaN when the bus is what failed). Present joints a few ticks outside a limit (settling under
+load) are taken as on the limit for planning (``Gimbal.LIMIT_SLACK_TICKS``); goals never go outside.
 
 Safety: every goal is checked before anything moves (the whole trajectory, the pre-move and each stop
 sample against the joint limits and the servo-space tick limits); a target that would need a goal
@@ -44,6 +48,7 @@ import csv
 import logging
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -52,7 +57,7 @@ import numpy as np
 
 from gimbalctl.bus import ServoBus, decode_hardware_error
 from gimbalctl.config import GimbalConfig, load_config
-from gimbalctl.errors import GimbalError, ServoFaultError, StallError, TrackingError, UnreachableError
+from gimbalctl.errors import CommError, GimbalError, ServoFaultError, StallError, TrackingError, UnreachableError
 from gimbalctl.rotation import quat_angle
 
 log = logging.getLogger(__name__)
@@ -98,69 +103,40 @@ class PlaybackProgress:
     joints_deg: tuple[float, float, float]
 
 
-class _JointMove:
-    """Straight line in joint space with a synchronised trapezoid (fallback when trajectory.py is absent).
+class _Stop:
+    """Bring every joint from (p0, v0) to rest, each joint on its own at its acceleration limit.
 
-    Duck-types the parts of ``trajectory.Trajectory`` the loop needs: duration, sample(t), joints, times.
+    Per joint (not synchronised): the stopping distance v0^2 / (2 amax) is then the shortest possible,
+    and a start state taken from a plan (which is within the limits, within amax and at rest at its end)
+    is guaranteed to stop inside the joint limits. Only if that distance would still cross a limit (a
+    start state not from a plan, or a plan's rounding) does that joint brake harder, just enough to end
+    on the limit; it is logged. The limits are never reached by clipping.
     """
 
-    def __init__(self, start, target, vmax, amax, kinematics):
-        self.start = np.asarray(start, float)
-        self.delta = np.asarray(target, float) - self.start
-        self.kin = kinematics
-        d = np.abs(self.delta)
-        with np.errstate(divide="ignore"):
-            vs = np.min(np.where(d > 0, vmax / np.where(d > 0, d, 1), np.inf))
-            as_ = np.min(np.where(d > 0, amax / np.where(d > 0, d, 1), np.inf))
-        if not np.isfinite(vs):
-            self.vs, self.as_, self.ta, self.duration = 1.0, 1.0, 0.0, 0.0
-        else:
-            ta = vs / as_
-            if as_ * ta * ta >= 1.0:   # triangle
-                ta = math.sqrt(1.0 / as_)
-                vs = as_ * ta
-                self.duration = 2 * ta
-            else:
-                self.duration = 2 * ta + (1.0 - as_ * ta * ta) / vs
-            self.vs, self.as_, self.ta = vs, as_, ta
-        self.times = np.array([0.0, self.duration])
-        self.joints = np.stack([self.start, self.start + self.delta])
-        self.waypoint_times = self.times
-
-    def _s(self, t):
-        t = min(max(t, 0.0), self.duration)
-        if self.duration == 0:
-            return 1.0
-        ta, a, v, T = self.ta, self.as_, self.vs, self.duration
-        if t < ta:
-            return 0.5 * a * t * t
-        if t > T - ta:
-            r = T - t
-            return 1.0 - 0.5 * a * r * r
-        return 0.5 * a * ta * ta + v * (t - ta)
-
-    def sample(self, t):
-        return self.start + self._s(t) * self.delta
-
-    def sample_quat(self, t):
-        return self.kin.forward(self.sample(t))
-
-
-class _Stop:
-    """Decelerate every joint from v0 to rest, synchronised, each within its acceleration limit."""
-
     def __init__(self, p0, v0, amax, lower, upper):
-        self.p0, self.v0 = np.asarray(p0, float), np.asarray(v0, float)
-        t_i = np.abs(self.v0) / np.asarray(amax, float)
-        self.duration = float(np.max(t_i)) if t_i.size else 0.0
+        self.p0 = np.asarray(p0, float).copy()
+        self.v0 = np.asarray(v0, float).copy()
+        a = np.asarray(amax, float).copy()
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        room = np.where(self.v0 > 0, upper - self.p0, self.p0 - lower)
+        need = self.v0 ** 2 / (2.0 * a)
+        harder = need > np.maximum(room, 0.0) + 1e-12
+        for k in np.flatnonzero(harder):
+            a_k = self.v0[k] ** 2 / (2.0 * max(float(room[k]), 1e-9))
+            log.warning("stop: joint %d at %.3f deg moving %.1f deg/s cannot stop within its limit at "
+                        "%.1f deg/s^2; braking at %.1f deg/s^2", k, math.degrees(self.p0[k]),
+                        math.degrees(self.v0[k]), math.degrees(a[k]), math.degrees(a_k))
+            a[k] = a_k
+        self.accel = a
+        self.t_stop = np.abs(self.v0) / a
+        self.duration = float(np.max(self.t_stop)) if self.t_stop.size else 0.0
         self.lower, self.upper = lower, upper
 
     def sample(self, t):
-        if self.duration <= 0:
-            return self.p0.copy()
-        t = min(max(t, 0.0), self.duration)
-        a = self.v0 / self.duration
-        return np.clip(self.p0 + self.v0 * t - 0.5 * a * t * t, self.lower, self.upper)
+        t = np.minimum(max(float(t), 0.0), self.t_stop)
+        p = self.p0 + self.v0 * t - 0.5 * np.sign(self.v0) * self.accel * t * t
+        # no-op by construction (see the class docstring); a last guard against rounding only
+        return np.clip(p, np.minimum(self.lower, self.p0), np.maximum(self.upper, self.p0))
 
 
 @dataclass
@@ -178,7 +154,10 @@ class _Ctx:
     last_joints: Any = None
     last_vel: Any = None
     last_goal: Any = None
-    prev_goal: Any = None
+    last_goal_motion: Any = None       # the trajectory the last goal was sampled from (None: a stop)
+    last_goal_t: float | None = None   # ... and its trajectory time
+    last_t_traj: float = 0.0           # trajectory time of the last recorded cycle
+    last_t_clock: float = 0.0          # clock time of the last recorded cycle
     progress: Callable | None = None
     duration: float = 0.0
     stall_ref: dict = field(default_factory=dict)
@@ -301,32 +280,57 @@ class Gimbal:
                 f"configured limits {ax.min_deg:g} ... {ax.max_deg:g} deg; nothing was sent")
 
     # -- moves -------------------------------------------------------------------------------------
+    #: A present position this close outside a joint limit (a servo settling a tick or two past it
+    #: under load) is taken as on the limit for planning; goals are still never sent outside.
+    LIMIT_SLACK_TICKS = 3
+
+    def _planning_joints(self, joints) -> np.ndarray:
+        """Present joints (3,) clamped into the limits when within LIMIT_SLACK_TICKS outside them.
+
+        Further outside is left as it is (the planner or the reachability check then refuses it).
+        """
+        j = np.asarray(joints, float).copy()
+        slack = self.LIMIT_SLACK_TICKS * 2.0 * math.pi / 4096.0
+        for k in range(3):
+            lo, hi = self._lower[k], self._upper[k]
+            if lo - slack <= j[k] < lo:
+                j[k] = lo
+            elif hi < j[k] <= hi + slack:
+                j[k] = hi
+        return j
+
     def _plan_joint_move(self, start, target):
-        try:
-            from gimbalctl.trajectory import plan_joint_move
-        except ImportError:
-            return _JointMove(start, target, self._vmax, self._amax, self.kinematics)
+        from gimbalctl.trajectory import plan_joint_move
+
         return plan_joint_move(np.asarray(start, float), np.asarray(target, float), self._vmax, self._amax)
 
     def move_to(self, q, duration: float | None = None, **execute_kwargs) -> "PlaybackResult":
-        """Move to orientation ``q`` (w, x, y, z): a planned slerp move (trajectory.plan_move), streamed.
+        """Move to orientation ``q`` (w, x, y, z), scalar-first, Hamilton: a planned slerp move
+        (trajectory.plan_move), streamed.
 
-        Raises UnreachableError before anything moves if ``q`` needs joints outside the limits.
+        ``q`` must be one quaternion (shape (4,)), finite and non-zero; it is normalised, with a
+        UserWarning naming its norm when that is further than 1e-3 from 1 (as trajectory files do).
+        Raises ValueError naming ``q`` for anything else, and UnreachableError before anything moves if
+        ``q`` needs joints outside the limits.
         """
-        q = np.asarray(q, float)
-        start = self.joints()
-        try:
-            from gimbalctl.trajectory import plan_move
-        except ImportError:
-            target = self.kinematics.inverse(q, near=start)
-            traj = _JointMove(start, target, self._vmax, self._amax, self.kinematics)
-            if duration is not None and duration > traj.duration:
-                scale = traj.duration / duration
-                traj = _JointMove(start, target, self._vmax * scale, self._amax * scale ** 2,
-                                  self.kinematics)
-        else:
-            traj = plan_move(start, q, self.kinematics, self._vmax, self._amax, duration=duration,
-                             on_lock=self.config.on_lock, lock_warn_rad=self.config.lock_warn_rad)
+        from gimbalctl.rotation import validate_quat
+        from gimbalctl.trajectory import plan_move
+
+        q = validate_quat(q, name="q")
+        if q.shape != (4,):
+            raise ValueError(f"q must be one quaternion, shape (4,) scalar-first (w, x, y, z); got shape "
+                             f"{q.shape}")
+        norm = float(np.linalg.norm(q))
+        if norm < 1e-9:
+            raise ValueError(f"q = {q.tolist()}: norm {norm:.3g} is not a rotation; expected a "
+                             f"non-zero quaternion (w, x, y, z)")
+        if abs(norm - 1.0) > 1e-3:
+            warnings.warn(f"move_to: q = {q.tolist()} has norm {norm:.6g}, not within 0.001 of 1; "
+                          f"normalised", UserWarning, stacklevel=2)
+        q = q / norm
+        start = self._planning_joints(self.joints())
+        traj = plan_move(start, q, self.kinematics, self._vmax, self._amax, duration=duration,
+                         on_lock=self.config.on_lock, lock_warn_rad=self.config.lock_warn_rad)
         return self.execute(traj, **execute_kwargs)
 
     def stop(self) -> None:
@@ -334,6 +338,7 @@ class Gimbal:
         ctx = _Ctx(period=1.0 / self.config.control_rate_hz)
         state, joints, vel = self._read()
         ctx.last_state, ctx.last_joints, ctx.last_vel = state, joints, vel
+        ctx.last_t_traj, ctx.last_t_clock = 0.0, self.clock.now()
         self._stop(ctx, faulted=())
 
     # -- the streaming loop ------------------------------------------------------------------------
@@ -360,9 +365,10 @@ class Gimbal:
             self._check_hardware(state)
             ctx.last_state, ctx.last_joints, ctx.last_vel = state, joints, vel
             first = np.asarray(trajectory.sample(0.0), float)
-            if np.max(np.abs(first - joints)) > math.radians(0.01):
-                pre = self._plan_joint_move(joints, first)
-                self._check_reachable([joints, first], "pre-move")
+            start = self._planning_joints(joints)
+            if np.max(np.abs(first - start)) > math.radians(0.01):
+                pre = self._plan_joint_move(start, first)
+                self._check_reachable([start, first], "pre-move")
                 t_pre = self.clock.now()
                 self._stream(pre, "premove", ctx)
                 premove_s = self.clock.now() - t_pre
@@ -372,7 +378,9 @@ class Gimbal:
             aborted = True
             faulted = (exc.axis,) if isinstance(exc, ServoFaultError) and exc.axis else ()
             try:
-                self._stop(ctx, faulted=faulted)
+                # measured positions for the record, unless the bus itself failed (a silent servo
+                # would make every read of the stop wait for its timeout)
+                self._stop(ctx, faulted=faulted, read=not isinstance(exc, CommError))
             except BaseException as stop_exc:  # report, but the original error is what matters
                 log.error("stop after %s failed: %s", type(exc).__name__, stop_exc)
             raise
@@ -407,7 +415,7 @@ class Gimbal:
             k_next = k + 1
             t_next = min(k_next * period, dur)
             goal = np.asarray(motion.sample(t_next), float)
-            self._write_goal(goal, ctx)
+            self._write_goal(goal, ctx, motion, t_next)
             cmd_due = goal
             # overrun bookkeeping on absolute deadlines
             now = clock.now()
@@ -417,15 +425,19 @@ class Gimbal:
                 if behind >= 1:
                     ctx.skipped += behind
                     k_next += behind
-                    goal = np.asarray(motion.sample(min(k_next * period, dur)), float)
-                    self._write_goal(goal, ctx)
+                    t_next = min(k_next * period, dur)
+                    goal = np.asarray(motion.sample(t_next), float)
+                    self._write_goal(goal, ctx, motion, t_next)
                     cmd_due = goal
             k = k_next
 
-    def _write_goal(self, joints, ctx: _Ctx) -> None:
+    def _write_goal(self, joints, ctx: _Ctx, motion=None, t_traj: float | None = None) -> None:
+        """Send one goal (joints (3,) rad). ``motion`` / ``t_traj``: the trajectory and its time the goal
+        was sampled at (a stop takes its start velocity from there)."""
         self.bus.write_goals(self.kinematics.to_servo(joints))
-        ctx.prev_goal = ctx.last_goal
         ctx.last_goal = np.asarray(joints, float)
+        ctx.last_goal_motion = motion
+        ctx.last_goal_t = t_traj
 
     def _settle(self, ctx: _Ctx) -> None:
         """Hold the final goal until the orientation error is below settle_tol_deg (at most settle_s)."""
@@ -447,6 +459,7 @@ class Gimbal:
         q_act = self.kinematics.forward(joints)
         err_deg = math.degrees(float(quat_angle(q_cmd, q_act)))
         ctx.rows.append([round(t_traj, 6), phase, *np.degrees(cmd), *np.degrees(joints), *q_cmd, err_deg])
+        ctx.last_t_traj, ctx.last_t_clock = float(t_traj), self.clock.now()
         if record_play:
             ctx.play_t.append(t_traj)
             ctx.play_q.append(q_act)
@@ -494,41 +507,75 @@ class Gimbal:
                     f"stuck at {math.degrees(joints[k]):.2f} deg for {now - ref[0]:.2f} s (moved less than "
                     f"{0.5 * self.config.stall_min_deg:g} deg)", axis=ax.name, servo_id=ax.id)
 
-    def _stop(self, ctx: _Ctx, faulted=()) -> None:
-        """Decelerate healthy axes from their velocity to rest within limits; hold; faulted axes hold.
+    def _stop_start(self, ctx: _Ctx, faulted=()):
+        """(p0, v0) joints (3,) rad, rad/s the stop starts from.
 
-        Open loop (sync writes only), so it also works when a servo stopped answering.
+        While streaming: the last goal sent (where the servos are heading) and the trajectory's own
+        planned velocity at that goal's time (``sample_velocity``). Not the goal difference over one
+        period: after an overrun the loop sends a catch-up goal several periods ahead, and that step
+        divided by one period is several times the real speed. The planned state is, by the plan's
+        guarantees, within the limits and can stop inside them at the acceleration limit. Otherwise
+        (idle): the present position (clamped into the limits within a few ticks) and the present
+        velocity. Velocities are clipped to max_velocity; faulted axes start at rest where they are.
         """
-        if ctx.last_joints is None:
-            return
-        present = np.asarray(ctx.last_joints, float)
-        if ctx.last_goal is not None and ctx.prev_goal is not None:
-            # Streaming: continue from the goal the servos are heading to, at the commanded velocity
-            # (the goal stream's last step; Present Velocity of a servo following 10 ms steps is jumpy).
+        present = self._planning_joints(np.asarray(ctx.last_joints, float))
+        motion = ctx.last_goal_motion
+        if ctx.last_goal is not None and motion is not None and hasattr(motion, "sample_velocity"):
             p0 = ctx.last_goal.copy()
-            v0 = (ctx.last_goal - ctx.prev_goal) / ctx.period
+            v0 = np.asarray(motion.sample_velocity(float(ctx.last_goal_t)), float).copy()
         else:
             p0 = present.copy()
-            v0 = np.asarray(ctx.last_vel, float).copy()
+            v0 = np.asarray(ctx.last_vel, float).copy() if ctx.last_vel is not None else np.zeros(3)
+        v0 = np.clip(np.nan_to_num(v0), -self._vmax, self._vmax)
         idx = [k for k, ax in enumerate(self.config.axis_list) if ax.name in faulted]
         v0[idx] = 0.0
         p0[idx] = present[idx]
+        return p0, v0
+
+    def _stop(self, ctx: _Ctx, faulted=(), *, read: bool = True) -> None:
+        """Decelerate healthy axes from their velocity to rest within limits; hold; faulted axes hold.
+
+        Each joint decelerates on its own at its max_accel (see :class:`_Stop`). The writes are open
+        loop (sync writes only), so it also works when a servo stopped answering. Each stop cycle is
+        recorded with its clock time (continuing the trajectory time axis) and, when ``read``, the
+        measured joints (NaN when not read or when the read fails).
+        """
+        if ctx.last_joints is None:
+            return
+        p0, v0 = self._stop_start(ctx, faulted)
         stop = _Stop(p0, v0, self._amax, self._lower, self._upper)
-        t0 = self.clock.now()
+        clock = self.clock
+        t0 = clock.now()
+        t_base = ctx.last_t_traj + (t0 - ctx.last_t_clock)
+        period = ctx.period
         k = 1
-        goal = stop.sample(0.0)
+        cmd_due = p0
+        nan3 = [float("nan")] * 3
         while True:
-            t = min(k * ctx.period, stop.duration)
+            t = min(k * period, stop.duration)
             goal = stop.sample(t)
             try:
                 self._write_goal(goal, ctx)
             except UnreachableError:
                 break
-            ctx.rows.append([round(ctx.duration, 6), "stop", *np.degrees(goal), *np.degrees(p0),
-                             *self.kinematics.forward(goal), float("nan")])
+            clock.sleep_until(t0 + k * period)
+            cmd_due = goal
+            act, err = nan3, float("nan")
+            if read:
+                try:
+                    state = self.bus.read_state()
+                    joints = self.kinematics.from_servo(state.position_rad)
+                    act = list(np.degrees(joints))
+                    err = math.degrees(float(quat_angle(self.kinematics.forward(cmd_due),
+                                                        self.kinematics.forward(joints))))
+                except GimbalError as exc:
+                    log.info("stop: read failed (%s); the rest of the stop is recorded without "
+                             "measured positions", exc)
+                    read = False
+            ctx.rows.append([round(t_base + (clock.now() - t0), 6), "stop", *np.degrees(cmd_due), *act,
+                             *self.kinematics.forward(cmd_due), err])
             if t >= stop.duration:
                 break
-            self.clock.sleep_until(t0 + k * ctx.period)
             k += 1
         log.info("stopped in %.3f s (faulted axes: %s)", stop.duration, ", ".join(faulted) or "none")
 

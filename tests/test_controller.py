@@ -32,6 +32,31 @@ def goals_within_limits(g: Gimbal) -> None:
         assert not g.sim_bus.servo(ax.id).rejected_goals, ax.name
 
 
+TICK_RAD = 2 * math.pi / 4096
+
+
+def assert_accel_within(x, dt, amax, *, plan_margin=1.02):
+    """Second differences of a goal stream x (ticks converted to rad, one goal per period dt) within amax.
+
+    Over one period, the tick rounding (+-0.5 tick per goal) adds up to 2 ticks / dt^2 (3x amax at
+    100 Hz), so the check is repeated over 4 periods, where rounding adds only 2 ticks / (4 dt)^2: the
+    mean acceleration over any 40 ms window is then held to what the plan guarantees (2 %) + 110 deg/s^2.
+    """
+    x = np.asarray(x, float)
+    assert len(x) >= 3
+    for m in (1, 4):
+        if len(x) < 2 * m + 1:
+            continue
+        acc = (x[2 * m:] - 2 * x[m:-m] + x[:-2 * m]) / (m * dt) ** 2
+        bound = amax * plan_margin + 2 * TICK_RAD / (m * dt) ** 2
+        assert np.max(np.abs(acc)) <= bound, (m, math.degrees(np.max(np.abs(acc))), math.degrees(bound))
+
+
+def goal_rad(g: Gimbal, axis: str, since: float = -np.inf):
+    hist = g.sim_bus.servo(IDS[axis]).goal_history
+    return np.array([ticks_to_rad(x) for t, x in hist if t >= since])
+
+
 def test_connect_state(sim_gimbal):
     g = sim_gimbal
     np.testing.assert_allclose(g.joints(), 0.0, atol=1e-12)
@@ -88,8 +113,7 @@ def test_overload_on_tilt_mid_move_stops_others_and_names_tilt(sim_gimbal):
     t = np.array([h[0] for h in hist])
     x = ticks_to_rad(np.array([h[1] for h in hist]))
     after = t >= injected["t"] - 2 * dt
-    acc = np.diff(x[after], 2) / dt ** 2
-    assert np.max(np.abs(acc)) < amax * 1.3 + 2 * (2 * math.pi / 4096) / dt ** 2
+    assert_accel_within(x[after], dt, amax)
 
 
 def test_silent_servo_mid_move_raises_comm_timeout_quickly(sim_gimbal):
@@ -259,3 +283,133 @@ def test_tracking_error_names_the_axis_and_stops(virtual_config, tmp_path):
         errs = [float(r["tracking_error_deg"]) for r in rows if r["phase"] == "play"]
         assert sum(e > 1.0 for e in errs[-3:]) == 3 or errs[-1] > 2.0   # debounced
         g.sim_bus.faults.stall(IDS["tilt"], stalled=False)
+
+
+# -- stops: overrun then abort, abort while decelerating into a limit ---------------------------------
+
+@pytest.mark.parametrize("stall_s", [0.05, 0.1])
+def test_overrun_then_abort_stops_from_the_planned_velocity(sim_gimbal, stall_s):
+    """A host stall (the clock jumps stall_s inside a cycle) makes the loop skip deadlines and send a
+    catch-up goal; Ctrl-C on the next cycle. The stop must start at the planned speed (not the catch-up
+    step / period, 5x too fast: that drove pan to its 720 deg limit) and decelerate within max_accel."""
+    g = sim_gimbal
+    dt = 1.0 / g.config.control_rate_hz
+    vmax, amax = g.config.max_velocity_rad_s()[0], g.config.max_accel_rad_s2()[0]
+    st = {"n": 0}
+
+    def progress(p):
+        if p.phase != "play":
+            return
+        st["n"] += 1
+        if st["n"] == 50:
+            g.clock.advance(stall_s)
+        if st["n"] == 51:
+            st["i0"] = len(g.sim_bus.servo(IDS["pan"]).goal_history) - 1   # the last streamed goal
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        g.move_to(q_of(179.0, 0.0, 0.0), progress=progress)
+    goals_within_limits(g)
+    hist = g.sim_bus.servo(IDS["pan"]).goal_history
+    x = ticks_to_rad(np.array([v for _, v in hist[st["i0"]:]]))
+    v_first = (x[1] - x[0]) / dt
+    assert abs(v_first) <= vmax + 2 * TICK_RAD / dt, math.degrees(v_first)
+    assert_accel_within(x, dt, amax)
+    travel = x[-1] - x[0]
+    assert 0 <= travel <= vmax ** 2 / (2 * amax) + 4 * TICK_RAD, math.degrees(travel)
+    g.clock.advance(1.0)
+    assert math.degrees(g.joints()[0]) < 179.0
+
+
+@pytest.mark.parametrize("n_int", [40, 52, 58, 64, 70, 76])
+def test_abort_while_decelerating_into_a_limit(sim_gimbal, n_int):
+    """Roll 20 -> 170 deg (its upper limit), Ctrl-C during the approach: the stop must brake within
+    max_accel and end inside the limit (it used to be clipped at the limit: 6x amax)."""
+    g = sim_gimbal
+    dt = 1.0 / g.config.control_rate_hz
+    amax = g.config.max_accel_rad_s2()[2]
+    g.move_to(q_of(0.0, 0.0, 20.0))
+    st = {"n": 0}
+
+    def progress(p):
+        if p.phase != "play":
+            return
+        st["n"] += 1
+        if st["n"] == n_int:
+            st["t"] = g.clock.now()
+            raise KeyboardInterrupt
+
+    t_move = g.clock.now()
+    with pytest.raises(KeyboardInterrupt):
+        g.move_to(q_of(0.0, 0.0, 170.0), progress=progress)
+    goals_within_limits(g)
+    x = goal_rad(g, "roll", since=t_move)
+    assert_accel_within(x, dt, amax)
+    assert x.max() <= math.radians(170.0) + 1e-9
+
+
+def test_stop_rows_have_clock_times_and_measured_positions(sim_gimbal, tmp_path):
+    g = sim_gimbal
+    rec = tmp_path / "abort.csv"
+
+    def progress(p):
+        if p.phase == "play" and p.t_s >= 0.3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        g.move_to(q_of(120.0, 0.0, 0.0), record=rec, progress=progress)
+    rows = list(csv.DictReader(open(rec)))
+    stop = [r for r in rows if r["phase"] == "stop"]
+    assert len(stop) > 5
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert np.all(np.diff(t) > 0), "t_s must keep increasing through the stop"
+    cmd = np.array([float(r["cmd_pan_deg"]) for r in stop])
+    act = np.array([float(r["act_pan_deg"]) for r in stop])
+    assert np.all(np.isfinite(act))
+    assert not np.array_equal(cmd, act)         # measured, not a copy of the goal
+    # the last stop row: the servo has (nearly) arrived
+    assert abs(act[-1] - cmd[-1]) < 1.0
+
+
+def test_servo_a_tick_past_its_limit_can_still_move(sim_gimbal):
+    """A servo settled one tick beyond its limit tick (real servos do, under load): planning starts on
+    the limit instead of refusing every later move (UnreachableError before)."""
+    import warnings
+
+    g = sim_gimbal
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")          # the move passes the pole: lock warning by design
+        g.move_to(q_of(0.0, 120.0, 0.0))
+    s = g.sim_bus.servo(IDS["tilt"])
+    lo, hi = g.config.axes["tilt"].servo_limits_ticks()
+    assert s.read_item("Present Position") == hi
+    s.write_item("Present Position", hi + 1)
+    assert math.degrees(g.joints()[1]) > 120.0
+    t0 = g.clock.now()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g.move_to(q_of(0.0, 0.0, 0.0))
+    assert math.degrees(float(quat_angle(g.orientation(), [1, 0, 0, 0]))) < 0.1
+    ticks = [x for t, x in s.goal_history if t >= t0]
+    assert max(ticks) <= hi
+    goals_within_limits(g)
+    g.stop()
+
+
+def test_move_to_validates_the_quaternion(sim_gimbal):
+    g = sim_gimbal
+    n = len(g.sim_bus.servo(1).goal_history)
+    with pytest.raises(ValueError, match=r"\bq\b.*shape"):
+        g.move_to([1, 0, 0])
+    with pytest.raises(ValueError, match=r"\bq\b"):
+        g.move_to([[1, 0, 0, 0], [1, 0, 0, 0]])
+    with pytest.raises(ValueError, match=r"\bq\b"):
+        g.move_to([0, 0, 0, 0])
+    assert len(g.sim_bus.servo(1).goal_history) == n
+    with pytest.warns(UserWarning, match=r"norm 3\b"):
+        g.move_to([3, 0, 0, 0])
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        g.move_to([1.0005, 0, 0, 0])                # within 1e-3: silent
