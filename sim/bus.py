@@ -181,7 +181,11 @@ class SimulatedBus:
                 listening = c[3]
                 for s in listening:
                     if now > s._t:
-                        s.advance(now)
+                        mem = s.mem
+                        if mem[64] and (mem[98] or s._stalled):  # a timed event may be due
+                            s.advance(now)
+                        else:  # nothing can happen on its own: just the time (advance()
+                            s._t = now  # would also trim past segments, an optimisation)
                     s._last_comm = now
                 if inst == INST_SYNC_WRITE:
                     self._sync_write(pkt[2], listening, now, c[4])

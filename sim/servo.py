@@ -99,16 +99,21 @@ def plan_segments(t0: float, p0: float, v0: float, goal: float, vmax: float, ama
     then runs a rest-to-rest profile (what a trapezoidal generator does on Velocity Override).
     (Signs are written out inline rather than through :func:`_sign`: this runs on every goal.)
     """
-    t = t0
-    p = float(p0)
-    v = float(v0)
-    goal = float(goal)
-    d = goal - p
     if amax == INF:
+        t = t0
+        p = float(p0)
+        goal = float(goal)
+        d = goal - p
         if d == 0:
             return [(t, goal, 0.0, 0.0)], t, "rect"
         dur = abs(d) / vmax
         return [(t, p, vmax if d > 0 else -vmax, 0.0), (t + dur, goal, 0.0, 0.0)], t + dur, "rect"
+    return _plan_finite(t0, float(p0), float(v0), float(goal), vmax, amax)
+
+
+def _plan_finite(t: float, p: float, v: float, goal: float, vmax: float, amax: float):
+    """:func:`plan_segments` for a finite ``amax``, all arguments already floats."""
+    d = goal - p
     segs = []
     if v != 0.0:
         sv = 1.0 if v > 0 else -1.0
@@ -211,6 +216,7 @@ class VirtualServo:
         self._prof_end = t
         self._prof_type = 0
         self._t = t
+        self._hot = (-1,)  # see _hot_params
         self.goal_history: list[tuple[float, int]] = []
         self.rejected_goals: list[tuple[float, int, int]] = []
         #: None = keep every entry; an int caps both histories (the oldest tenth is dropped
@@ -481,6 +487,7 @@ class VirtualServo:
                 self.mem[A_BW] = 0xFF
                 _S32.pack_into(self.mem, A_PACC, 0)
                 _S32.pack_into(self.mem, A_PVEL, 0)
+                _EPOCH[0] += 1
             else:
                 self._stall_since = None
                 self._raise_hw(HW_ERROR_BITS["overload"], te)
@@ -723,15 +730,33 @@ class VirtualServo:
         """Fast path of :meth:`write` for a lone 4-byte Goal Position (the streaming case)."""
         return self._write_goal_value(_S32.unpack(data)[0], t)
 
+    def _hot_params(self):
+        """``(epoch, min_pos, max_pos, vmax, amax)`` for the goal hot path: the Position
+        Limits and, for a velocity-based profile with Profile Velocity and Acceleration both
+        set, its limits in ticks/s and ticks/s^2 (else None, None).  Valid while
+        ``_EPOCH`` is unchanged (every store to these items bumps it)."""
+        mem = self.mem
+        hi, lo = _S32X2.unpack_from(mem, A_MAXPOS)  # Max (48) then Min (52) Position Limit
+        pa, pv = _S32X2.unpack_from(mem, A_PACC)
+        if pv and pa and not mem[A_DRIVE] & 0x04:
+            vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
+            vmax, amax = (pv if pv < vl else vl) * VEL_UNIT_TICKS_S, pa * ACC_UNIT_TICKS_S2
+        else:
+            vmax = amax = None
+        self._hot = hot = (_EPOCH[0], lo, hi, vmax, amax)
+        return hot
+
     def _write_goal_value(self, goal: int, t: float) -> int:
         """Goal Position := ``goal`` (already decoded) at ``t``, the servo advanced to ``t``:
         the same checks and effects as the general path of :meth:`write`."""
         mem = self.mem
+        hot = self._hot
+        if hot[0] != _EPOCH[0]:
+            hot = self._hot_params()
         if mem[A_BW] == 0xFF or not -1048575 <= goal <= 1048575:
             err = ERR_DATA_RANGE
-        elif mem[A_MODE] == 3:
-            hi, lo = _S32X2.unpack_from(mem, A_MAXPOS)  # Max (48) then Min (52) Position Limit
-            err = 0 if lo <= goal <= hi else ERR_DATA_LIMIT
+        elif mem[A_MODE] == 3 and not hot[1] <= goal <= hot[2]:
+            err = ERR_DATA_LIMIT
         else:
             err = 0
         if err:
@@ -750,20 +775,21 @@ class VirtualServo:
                 return 0
             self._torque_on(t)
             _S32.pack_into(mem, A_GPOS, goal)
+            hot = self._hot_params()
         mode = mem[A_MODE]
         if mode == 3 or mode == 4 or mode == 5:
+            # the segment in force at t (segments are in time order; the list need not have
+            # been trimmed by advance())
             segs = self._segs
-            if len(segs) == 1:
-                t0, p, v, a = segs[0]
-                if p == goal and v == 0.0 and not self._stalled:
-                    return 0  # already at rest on this goal
-            elif segs[1][0] > t:
-                t0, p, v, a = segs[0]
-            else:
-                self._start_position_profile(t, goal)
-                return 0
-            pa, pv = _S32X2.unpack_from(mem, A_PACC)
-            if not pv or not pa or mem[A_DRIVE] & 0x04 or self._stalled:
+            n = len(segs)
+            i = 1
+            while i < n and segs[i][0] <= t:
+                i += 1
+            t0, p, v, a = segs[i - 1]
+            if i == n and p == goal and v == 0.0 and not self._stalled:
+                return 0  # already at rest on this goal
+            amax = hot[4]
+            if amax is None or self._stalled:
                 self._start_position_profile(t, goal)
                 return 0
             # velocity-based trapezoid from the present state (Velocity Override): inline
@@ -772,9 +798,7 @@ class VirtualServo:
             if dt > 0:
                 p += v * dt + 0.5 * a * dt * dt
                 v += a * dt
-            vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
-            self._segs, self._prof_end, shape = plan_segments(
-                t, p, v, goal, (pv if pv < vl else vl) * VEL_UNIT_TICKS_S, pa * ACC_UNIT_TICKS_S2)
+            self._segs, self._prof_end, shape = _plan_finite(t, p, v, float(goal), hot[3], amax)
             self._prof_type = _SHAPE_TYPE[shape]
         return 0
 
@@ -795,6 +819,7 @@ class VirtualServo:
         if A_MODE in wrote and mem[A_MODE] != old_mode:
             _S32.pack_into(mem, A_PVEL, 0)
             _S32.pack_into(mem, A_PACC, 0)
+            _EPOCH[0] += 1
             self._put_item(self.spec.by_addr[A_GPWM], self._get(A_PWMLIM))
             if self._has(A_GCUR):
                 self._put_item(self.spec.by_addr[A_GCUR], self._get(A_CURLIM))
