@@ -10,16 +10,28 @@ Lifecycle::
         state = bus.read_state()       # position, velocity, current/load, Hardware Error Status
 
 Connect = ping every configured id and check its Model Number (``ServoModelMismatch``; no answer ->
-``CommTimeoutError`` suggesting ``gimbalctl scan``), then configure each servo: torque off, Operating
-Mode, Drive Mode (0: normal direction, velocity-based profile; directions are the kinematics' job),
-Min/Max Position Limit (the configured joint limits mapped to servo space), Return Delay Time 0,
-Profile Velocity from ``max_velocity_dps`` (a servo-side speed cap, 1.2x headroom, at most the
-model's Velocity Limit) and Profile Acceleration 0 for streaming (see
-:meth:`ServoBus.profile_acceleration_units`), the cycle's read map, then torque on with a goal of the
-present position (a servo found outside its limits is first brought to the nearest one with the
-configured acceleration); every written item is read back and compared. ``configure=False`` (a
-read-only connection, e.g. ``gimbalctl status``) only pings and checks models; it reads with the
-"direct" strategy below and changes nothing on the servos.
+``CommTimeoutError`` suggesting ``gimbalctl scan``), then configure each servo. The EEPROM items
+(Operating Mode, Drive Mode 0: normal direction, velocity-based profile, directions are the kinematics'
+job; Min/Max Position Limit: the configured joint limits mapped to servo space; Return Delay Time 0) are
+read first and only an axis whose items differ gets torque off and the writes; the RAM items (Profile
+Velocity from ``max_velocity_dps``: a servo-side speed cap, 1.2x headroom, at most the model's Velocity
+Limit; Profile Acceleration 0 for streaming, see :meth:`ServoBus.profile_acceleration_units`; the cycle's
+read map) are written with torque as it is. So reconnecting to an already configured, holding gimbal
+never lets it sag. Then torque on with a goal of the present position for a servo that is not already
+holding (one found outside its limits is first brought to the nearest one with the configured
+acceleration); every written item is read back and compared. ``configure=False`` (a read-only
+connection, e.g. ``gimbalctl status``) only pings and checks models; it reads with the "direct" strategy
+below and changes nothing on the servos. ``ServoBus.open_raw(config)`` only opens the port (``scan``).
+
+Multi-turn (extended position). The servo does not store its turn count: a power cycle or a reboot
+rebases Present Position into one turn. :meth:`ServoBus.reboot` reads the position before and restores
+the whole turns after (``turn_offset_ticks``, added to Present Position and taken off Goal Position),
+with a warning. After a power cycle nothing can restore them: on connect, a freshly booted
+extended-position servo (its RAM at defaults) is taken within one turn of zero, with a warning.
+
+Byte stuffing. dynamixel-sdk 4.1.0 never stuffs what it sends; a goal whose bytes contain FF FF FD
+(only -131073 within the extended range) is nudged one tick (the config keeps extended limits within
++-31 turns, so it cannot arise from a valid configuration).
 
 The cycle read. Group reads discard each reply's error byte, so the alert bit is invisible there; the
 cycle therefore reads Hardware Error Status (70) itself. Strategy, chosen at connect and reported by
@@ -145,6 +157,28 @@ def _le_bytes(value: int, size: int) -> list[int]:
     return [(value >> (8 * i)) & 0xFF for i in range(size)]
 
 
+def _needs_stuffing(data: Sequence[int]) -> bool:
+    """Whether ``data`` (bytes as ints) contains FF FF FD, which Protocol 2.0 requires stuffed."""
+    return any(data[i] == 0xFF and data[i + 1] == 0xFF and data[i + 2] == 0xFD for i in range(len(data) - 2))
+
+
+def _unstuffable(goal_raw: int, ax=None) -> int:
+    """Final guard: a Goal Position whose 4 LE bytes contain FF FF FD, nudged one tick towards zero.
+
+    dynamixel-sdk 4.1.0 never byte-stuffs what it sends (protocol2.md sections 1.5/1.6): such a packet
+    leaves unstuffed and a spec-following servo misreads it. Within the extended-position range only
+    -131073 ticks (0xFFFDFFFF, -32 turns) has the pattern; the config refuses limits beyond +-31 turns,
+    so this is a last line of defence (one tick = 0.088 deg).
+    """
+    value = int(goal_raw)
+    if not _needs_stuffing(_le_bytes(value, 4)):
+        return value
+    nudged = value + 1 if value < 0 else value - 1
+    log.warning("axis %s: goal %d ticks would need byte stuffing, which dynamixel-sdk does not do; sent "
+                "%d instead", getattr(ax, "name", "?"), value, nudged)
+    return nudged
+
+
 @dataclass(frozen=True)
 class BusState:
     """One cycle's read, arrays (3,) in config axis order [pan, tilt, roll], servo space.
@@ -201,6 +235,11 @@ class ServoBus:
         self._lower_exact = np.array([2048 + lo * 4096 / 360 for lo, _ in exact]) - 1e-6
         self._upper_exact = np.array([2048 + hi * 4096 / 360 for _, hi in exact]) + 1e-6
         self.stats = {"retries": 0, "transactions": 0}
+        #: Whole turns (ticks, multiples of 4096) added to each servo's Present Position and taken off
+        #: its Goal Position: restores an extended-position axis's turn count after a reboot.
+        self.turn_offset_ticks = np.zeros(len(self.axes), dtype=np.int64)
+        #: Per axis (name): whether the last configure found the servo freshly booted (RAM at defaults).
+        self.fresh_boot: dict[str, bool] = {}
 
     # -- lifecycle ---------------------------------------------------------------------------------
     @property
@@ -211,8 +250,9 @@ class ServoBus:
     def sim_bus(self):
         return self.opened.sim_bus if self.opened else None
 
-    def open(self) -> "ServoBus":
-        """Open the port, check the latency timer, ping and check models, configure (if asked)."""
+    def open(self, *, connect: bool = True) -> "ServoBus":
+        """Open the port, check the latency timer, then (``connect``) ping and check models and configure
+        (if asked). ``connect=False`` only opens the port: no configured id need answer (``scan``)."""
         if self.opened is not None:
             return self
         self._closed = False
@@ -221,12 +261,21 @@ class ServoBus:
         if self.packet_timeout_ms is not None:
             self.handler.timeout_margin_ms = float(self.packet_timeout_ms)
         self._check_latency_timer()
+        if not connect:
+            return self
         try:
             self.connect()
         except BaseException:
             self.close()
             raise
         return self
+
+    @classmethod
+    def open_raw(cls, config: GimbalConfig, **kwargs) -> "ServoBus":
+        """A bus with the port open and nothing else: no ping, no model check, no configuration, no
+        cycle groups (only ping / read / write / scan work). For ``gimbalctl scan``."""
+        kwargs.setdefault("configure", False)
+        return cls(config, **kwargs).open(connect=False)
 
     def _check_latency_timer(self) -> None:
         lt = self.opened.latency_timer_ms
@@ -286,9 +335,16 @@ class ServoBus:
             try:
                 out = fn()
             except IndexError as exc:  # the SDK indexes past a short reply (e.g. a fast read missing a servo)
+                # a garbled reply like any other: retried, then CorruptPacketError
                 self.handler.is_using = False
-                raise CorruptPacketError(f"{what}: malformed or short reply (dynamixel-sdk raised "
-                                         f"IndexError: {exc})") from exc
+                last_result = sdk.COMM_RX_CORRUPT
+                if attempt + 1 < attempts:
+                    self.stats["retries"] += 1
+                    log.debug("%s: malformed reply (IndexError), retry %d/%d", what, attempt + 1,
+                              self.retries)
+                    continue
+                raise CorruptPacketError(f"{what}: malformed or short reply after {attempts} attempt(s) "
+                                         f"(dynamixel-sdk raised IndexError: {exc})") from exc
             except Exception as exc:
                 self.handler.is_using = False
                 raise CommError(f"{what}: dynamixel-sdk raised {type(exc).__name__}: {exc}") from exc
@@ -433,6 +489,7 @@ class ServoBus:
             self.configure_axis(ax.name, torque_on=False)
         indirect = all(self._setup_indirect(ax) for ax in self.axes)
         for ax in self.axes:
+            self._warn_turn_count(ax)
             self._torque_on_at_present(ax)
         self._setup_groups(indirect=indirect)
         self.configured = True
@@ -444,7 +501,14 @@ class ServoBus:
         raise KeyError(f"unknown axis {name_or_id!r}; expected one of {[a.name for a in self.axes]}")
 
     def configure_axis(self, axis, *, torque_on: bool = True) -> None:
-        """Configure one axis: torque off, EEPROM items, profile; read back; optionally torque on."""
+        """Configure one axis: EEPROM items (only those that differ, torque off only then), RAM items
+        (profile) with torque as it is; read back; optionally torque on.
+
+        An already configured, holding servo is left holding: no Torque Enable 0 (the camera would sag
+        on every connect), no new goal. Whether the servo was freshly booted (its RAM at the defaults:
+        Profile Velocity not ours) is kept in :attr:`fresh_boot`; for an extended-position axis that
+        means its turn count was lost (see :meth:`_warn_turn_count`).
+        """
         ax = self._axis(axis)
         self.raise_if_hardware_error(ax.id)
         homing = self.read(ax.id, "Homing Offset")
@@ -452,20 +516,27 @@ class ServoBus:
             log.warning("axis %r (servo id %d): Homing Offset is %d ticks; gimbalctl expects 0 and keeps "
                         "the zero in zero_deg (positions are shifted by %.2f deg)", ax.name, ax.id, homing,
                         homing * 360.0 / TICKS_PER_TURN)
-        spec = MODELS[ax.model]
         lo, hi = ax.servo_limits_ticks()
         pv = self.profile_velocity_units(ax)
         pa = self.profile_acceleration_units(ax)
-        self.write(ax.id, "Torque Enable", 0)
         eeprom = [("Operating Mode", ax.operating_mode_value), ("Drive Mode", 0), ("Return Delay Time", 0)]
         if ax.operating_mode == "position":
             eeprom += [("Max Position Limit", hi), ("Min Position Limit", lo)]
-        for name, value in eeprom:
-            self.write(ax.id, name, value)
-        # Profile after the mode: a mode change resets Profile Velocity/Acceleration to 0.
+        differ = [(name, value) for name, value in eeprom if self.read(ax.id, name) != value]
+        self.fresh_boot[ax.name] = self.read(ax.id, "Profile Velocity") != pv
+        if differ:
+            if self.read(ax.id, "Torque Enable"):
+                log.info("axis %r (servo id %d): torque off to change %s", ax.name, ax.id,
+                         ", ".join(f"{n} -> {v}" for n, v in differ))
+                self.write(ax.id, "Torque Enable", 0)
+            for name, value in differ:
+                self.write(ax.id, name, value)
+        # Profile after the mode: a mode change resets Profile Velocity/Acceleration to 0. RAM: written
+        # with torque on or off alike.
         ram = [("Profile Acceleration", pa), ("Profile Velocity", pv)]
         for name, value in ram:
-            self.write(ax.id, name, value)
+            if differ or self.read(ax.id, name) != value:
+                self.write(ax.id, name, value)
         for name, value in eeprom + ram:
             got = self.read(ax.id, name)
             if got != value:
@@ -475,6 +546,23 @@ class ServoBus:
             self._setup_indirect(ax)
         if torque_on:
             self._torque_on_at_present(ax)
+
+    def _warn_turn_count(self, ax) -> None:
+        """Extended position: a servo does not store its turn count over a power cycle (or reboot).
+
+        After one, Present Position is rebased into one turn, so the pan angle is taken within one turn
+        of zero: if the gimbal was turned by whole turns while off, the limits are off by those turns.
+        Warned when the servo was found freshly booted (RAM at defaults) on connect.
+        """
+        if ax.operating_mode != "extended_position" or not self.fresh_boot.get(ax.name):
+            return
+        k = self.ids.index(ax.id)
+        present = self.read(ax.id, "Present Position") + int(self.turn_offset_ticks[k])
+        log.warning("axis %r (servo id %d, extended position): powered up or rebooted since it was last "
+                    "configured; the servo does not keep its turn count, so its angle (%.1f deg) is taken "
+                    "within one turn of zero: if it was turned by whole turns while off, the limits %g ... %g "
+                    "deg are off by those turns", ax.name, ax.id,
+                    math.degrees(float(ticks_to_rad(present))) * ax.direction, ax.min_deg, ax.max_deg)
 
     #: Profile Velocity = this x max_velocity_dps (capped at the model's Velocity Limit): the planner
     #: never commands more than max_velocity_dps, but a servo capped at exactly the commanded peak speed
@@ -508,7 +596,11 @@ class ServoBus:
         approached with the configured acceleration (not the streaming profile's instant one), waited
         for (bounded), then the streaming profile is restored.
         """
-        present = self.read(ax.id, "Present Position")
+        if self.read(ax.id, "Torque Enable") == 1:
+            return          # already holding (an already configured servo): leave its goal alone
+        k = self.ids.index(ax.id)
+        off = int(self.turn_offset_ticks[k])
+        present = self.read(ax.id, "Present Position") + off
         lo, hi = ax.servo_limits_ticks()
         goal = int(np.clip(present, lo, hi))
         outside = goal != present
@@ -518,19 +610,19 @@ class ServoBus:
                         goal)
             self.write(ax.id, "Profile Acceleration",
                        max(1, min(32767, int(round(ax.max_accel_dps2 / PROFILE_ACCEL_UNIT_DPS2)))))
-        self.write(ax.id, "Goal Position", goal)
+        self.write(ax.id, "Goal Position", goal - off)
         self.write(ax.id, "Torque Enable", 1)
         if self.read(ax.id, "Torque Enable") != 1:
             raise CommError(f"axis {ax.name!r} (servo id {ax.id}): Torque Enable reads back 0 after "
                             f"writing 1")
         if not outside:
             return
-        self.write(ax.id, "Goal Position", goal)
+        self.write(ax.id, "Goal Position", goal - off)
         dist_deg = abs(goal - present) * 360.0 / TICKS_PER_TURN
         budget_s = 1.0 + dist_deg / ax.max_velocity_dps + ax.max_velocity_dps / ax.max_accel_dps2
         clock = self.clock
         t_end = clock.now() + budget_s
-        while abs(self.read(ax.id, "Present Position") - goal) > 2:
+        while abs(self.read(ax.id, "Present Position") + off - goal) > 2:
             if clock.now() > t_end:
                 log.warning("axis %r: did not reach %d ticks within %.1f s", ax.name, goal, budget_s)
                 break
@@ -610,10 +702,11 @@ class ServoBus:
         """GroupSyncWrite of Goal Position to all axes; raises (sending nothing) if any is outside the limits."""
         self._require_open()
         g = self.check_goal_ticks(goal_ticks)
+        raw = g - self.turn_offset_ticks
         sw = self._sync_write
         sw.clearParam()
-        for dxl_id, t in zip(self.ids, g):
-            sw.addParam(dxl_id, _le_bytes(int(t), 4))
+        for k, (dxl_id, t) in enumerate(zip(self.ids, raw)):
+            sw.addParam(dxl_id, _le_bytes(_unstuffable(int(t), self.axes[k]), 4))
         self._call("sync write Goal Position", sw.txPacket)
 
     def servo_rad_to_goal_ticks(self, servo_rad) -> np.ndarray:
@@ -669,6 +762,7 @@ class ServoBus:
                 vel[k] = int.from_bytes(body[2:6], "little", signed=True)
                 pos[k] = int.from_bytes(body[6:10], "little", signed=True)
         now = self.clock.now() if self.clock is not None else time.monotonic()
+        pos = pos + self.turn_offset_ticks
         return BusState(position_ticks=pos, position_rad=ticks_to_rad(pos),
                         velocity_rad_s=vel * VELOCITY_UNIT_RAD_S, current_raw=cur, hardware_error=hes,
                         t_s=now)
@@ -694,45 +788,110 @@ class ServoBus:
         return self.read_state().position_rad
 
     # -- torque, reboot ----------------------------------------------------------------------------
+    def _each(self, what: str, ids, fn) -> list:
+        """Run ``fn(dxl_id)`` for every id, even when some fail; then raise one error naming them all."""
+        out, failed = [], []
+        for dxl_id in ids:
+            try:
+                out.append(fn(dxl_id))
+            except (CommError, ServoFaultError) as exc:
+                failed.append((dxl_id, exc))
+        if failed:
+            names = ", ".join(f"{self._axis_of.get(i, '?')!r} (id {i})" for i, _ in failed)
+            msg = f"{what} failed on {len(failed)} axis(es) {names}: " + "; ".join(str(e) for _, e in failed)
+            first = failed[0][1]
+            cls = type(first)
+            if all(type(e) is cls for _, e in failed) and issubclass(cls, CommError):
+                err = cls(msg)
+            elif all(isinstance(e, ServoFaultError) for _, e in failed):
+                one = len(failed) == 1
+                err = ServoFaultError(msg, axis=first.axis if one else None,
+                                      servo_id=first.servo_id if one else None)
+            else:
+                err = CommError(msg)
+            raise err from first
+        return out
+
+    def _present_ticks(self, dxl_id: int) -> int:
+        k = self.ids.index(dxl_id)
+        return self.read(dxl_id, "Present Position") + int(self.turn_offset_ticks[k])
+
+    def _write_goal_one(self, dxl_id: int, goal_ticks: int) -> None:
+        k = self.ids.index(dxl_id)
+        raw = _unstuffable(int(goal_ticks) - int(self.turn_offset_ticks[k]), self.axes[k])
+        self.write(dxl_id, "Goal Position", raw)
+
     def torque(self, on: bool, ids: Iterable[int] | None = None) -> None:
-        """Torque Enable on/off for ``ids`` (default all). Turning on first sets the goal to the present position."""
-        for dxl_id in (self.ids if ids is None else list(ids)):
+        """Torque Enable on/off for ``ids`` (default all). Turning on first sets the goal to the present
+        position. Every servo is tried; one error naming all that failed is raised afterwards."""
+        def one(dxl_id):
             if on:
-                present = self.read(dxl_id, "Present Position")
                 k = self.ids.index(dxl_id)
-                goal = int(np.clip(present, self.servo_lower_ticks[k], self.servo_upper_ticks[k]))
-                self.write(dxl_id, "Goal Position", goal)
+                goal = int(np.clip(self._present_ticks(dxl_id), self.servo_lower_ticks[k],
+                                   self.servo_upper_ticks[k]))
+                self._write_goal_one(dxl_id, goal)
             self.write(dxl_id, "Torque Enable", 1 if on else 0)
 
+        self._each(f"torque {'on' if on else 'off'}", self.ids if ids is None else list(ids), one)
+
     def hold(self, ids: Iterable[int] | None = None) -> np.ndarray:
-        """Goal := present position (clamped to the limits) for ``ids`` (default all); returns the goal ticks."""
-        ids = self.ids if ids is None else list(ids)
-        out = []
-        for dxl_id in ids:
+        """Goal := present position (clamped to the limits) for ``ids`` (default all); returns the goal
+        ticks. Every servo is tried; one error naming all that failed is raised afterwards."""
+        def one(dxl_id):
             k = self.ids.index(dxl_id)
-            present = self.read(dxl_id, "Present Position")
-            goal = int(np.clip(present, self.servo_lower_ticks[k], self.servo_upper_ticks[k]))
-            self.write(dxl_id, "Goal Position", goal)
-            out.append(goal)
-        return np.array(out, dtype=np.int64)
+            goal = int(np.clip(self._present_ticks(dxl_id), self.servo_lower_ticks[k],
+                               self.servo_upper_ticks[k]))
+            self._write_goal_one(dxl_id, goal)
+            return goal
+
+        return np.array(self._each("hold", self.ids if ids is None else list(ids), one), dtype=np.int64)
 
     def reboot(self, axis, *, torque_on: bool = False, wait_s: float = 1.0) -> None:
         """Reboot one servo (clears Hardware Error Status), wait until it answers, re-configure it.
 
         ``axis``: name or id. RAM items (profile, indirect map) are lost in a reboot, so they are written
-        again; torque stays off unless ``torque_on``.
+        again; torque stays off unless ``torque_on``. The wait is on the port's clock (simulated time on
+        ``sim://?clock=virtual``). Extended position: the firmware rebases Present Position into one turn
+        on a reboot, so the whole turns are read before and restored after (:attr:`turn_offset_ticks`),
+        with a warning; if the position cannot be read before, the turn count is lost (warned).
         """
         ax = self._axis(axis)
+        k = self.ids.index(ax.id)
+        extended = ax.operating_mode == "extended_position"
+        before = None
+        if extended:
+            try:
+                before = self._present_ticks(ax.id)
+            except CommError as exc:
+                log.warning("axis %r (servo id %d): cannot read its position before the reboot (%s); its "
+                            "turn count will be lost (the angle is then taken within one turn of zero)",
+                            ax.name, ax.id, exc)
         self._call(f"reboot id {ax.id}", lambda: self.packet.reboot(self.handler, ax.id),
                    dxl_id=ax.id, result_index=0, error_index=1)
-        deadline = time.monotonic() + wait_s
-        while True:
-            try:
-                self.ping(ax.id)
-                break
-            except CommError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.01)
+        clock = self.clock
+        deadline = clock.now() + wait_s
+        saved = self.retries
+        self.retries = 0
+        try:
+            while True:
+                try:
+                    self.ping(ax.id)
+                    break
+                except CommError:
+                    if clock.now() > deadline:
+                        raise
+                    clock.sleep(0.01)
+        finally:
+            self.retries = saved
         if self._configure:
-            self.configure_axis(ax.name, torque_on=torque_on)
+            self.configure_axis(ax.name, torque_on=False)
+        if before is not None:
+            after = self._present_ticks(ax.id)
+            turns = int(round((before - after) / TICKS_PER_TURN))
+            if turns:
+                self.turn_offset_ticks[k] += turns * TICKS_PER_TURN
+                log.warning("axis %r (servo id %d): the reboot rebased its position into one turn "
+                            "(%d -> %d ticks); %+d whole turn(s) restored in gimbalctl (the servo itself "
+                            "does not keep them over a power cycle)", ax.name, ax.id, before, after, turns)
+        if self._configure and torque_on:
+            self._torque_on_at_present(ax)

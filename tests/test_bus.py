@@ -341,3 +341,178 @@ def test_servo_found_outside_its_limits_is_brought_to_the_limit_gently(tmp_path,
             # it took simulated time: 30 deg at 573 deg/s^2 (triangle) is >= 2 sqrt(30/573) = 0.46 s
             assert b.clock.now() > 0.4
     assert "outside the limits" in caplog.text
+
+
+# -- reconnect, multi-turn reboot, reboot on the injected clock, failures on every axis --------------
+
+def _watch_torque(simbus):
+    """Wrap simbus.process (in the test, not in sim/): after every packet, note each servo whose
+    Torque Enable is 0. Returns the list of (time, id) notes."""
+    notes = []
+    orig = simbus.process
+
+    def process(data, baud):
+        out = orig(data, baud)
+        for i in simbus.ids:
+            if simbus.servo(i).read_item("Torque Enable") == 0:
+                notes.append((simbus.clock.now(), i))
+        return out
+
+    simbus.process = process
+    return notes
+
+
+def test_reconnect_to_a_configured_holding_gimbal_never_switches_torque_off(virtual_config):
+    b = ServoBus(virtual_config, port="sim://?clock=virtual").open()
+    try:
+        simbus = b.sim_bus
+        assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [1, 1, 1]
+        goals = [len(simbus.servo(i).goal_history) for i in (1, 2, 3)]
+        notes = _watch_torque(simbus)
+        # a second session on the same, already configured, torque-on servos (as every `goto` does)
+        b2 = ServoBus(virtual_config, port="sim://?clock=virtual")
+        b2.opened, b2.handler = b.opened, b.handler
+        b2.connect()
+        assert b2.configured and b2.read_strategy == b.read_strategy
+        assert notes == [], f"torque went off during the reconnect: {notes[:5]}"
+        # and the holding goal was left alone (a new goal := present would let a loaded axis sag)
+        assert [len(simbus.servo(i).goal_history) for i in (1, 2, 3)] == goals
+        b2.read_state()
+    finally:
+        b.close()
+
+
+def test_configure_turns_torque_off_only_on_the_axis_that_differs(virtual_config):
+    with ServoBus(virtual_config, port="sim://?clock=virtual") as b:
+        simbus = b.sim_bus
+        b.write(3, "Torque Enable", 0)
+        b.write(3, "Return Delay Time", 250)         # roll's EEPROM now differs
+        b.write(3, "Torque Enable", 1)
+        notes = _watch_torque(simbus)
+        b.configure()
+        assert {i for _, i in notes} == {3}
+        assert b.read(3, "Return Delay Time") == 0
+        assert [b.read(i, "Torque Enable") for i in (1, 2, 3)] == [1, 1, 1]
+
+
+def test_extended_pan_keeps_its_turns_over_a_reboot(virtual_config, caplog):
+    """Pan (extended position) at +700 deg, overload, reboot: the firmware rebases Present Position into
+    one turn; the bus restores the whole turns, so the pan angle and the +-720 deg limits stay put."""
+    with ServoBus(virtual_config, port="sim://?clock=virtual") as b:
+        simbus = b.sim_bus
+        target = np.array([math.radians(700.0), 0.0, 0.0])
+        for k in range(1, 601):                       # 700 deg at <= 240 deg/s, streamed
+            b.write_goals(np.minimum(target, np.array([math.radians(2.0) * k, 0, 0])))
+            b.clock.advance(0.01)
+        b.clock.advance(0.5)
+        assert math.degrees(b.read_state().position_rad[0]) == pytest.approx(700.0, abs=0.1)
+        simbus.faults.hardware_error(1, "overload")
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="gimbalctl.bus"):
+            b.reboot("pan", torque_on=True)
+        assert any("whole turn" in r.getMessage() for r in caplog.records)
+        raw = simbus.servo(1).read_item("Present Position")
+        assert raw < 4096                              # the servo itself did rebase
+        assert math.degrees(b.read_state().position_rad[0]) == pytest.approx(700.0, abs=0.1)
+        b.clock.advance(0.5)                           # torque on at the present position: no jump
+        assert simbus.servo(1).read_item("Present Position") == raw
+        # the limits are where they were: 730 deg refused, 710 deg reached
+        with pytest.raises(UnreachableError):
+            b.write_goals([math.radians(730.0), 0, 0])
+        b.write_goals([math.radians(710.0), 0, 0])
+        b.clock.advance(0.5)
+        assert math.degrees(b.read_state().position_rad[0]) == pytest.approx(710.0, abs=0.1)
+        b.hold()
+        b.clock.advance(0.2)
+        assert math.degrees(b.read_state().position_rad[0]) == pytest.approx(710.0, abs=0.1)
+
+
+def test_fresh_extended_servo_warns_that_the_turn_count_is_not_kept(virtual_config, caplog):
+    with caplog.at_level("WARNING", logger="gimbalctl.bus"):
+        b = ServoBus(virtual_config, port="sim://?clock=virtual").open()
+    try:
+        msgs = [r.getMessage() for r in caplog.records if "turn count" in r.getMessage()]
+        assert len(msgs) == 1 and "'pan'" in msgs[0] and "within one turn of zero" in msgs[0]
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="gimbalctl.bus"):
+            b.configure()                              # not freshly booted any more: no warning
+        assert not [r for r in caplog.records if "turn count" in r.getMessage()]
+    finally:
+        b.close()
+
+
+def test_reboot_waits_on_the_ports_clock(virtual_config):
+    """A servo silent for 0.2 s after Reboot on simulated time: the wait must let simulated time pass."""
+    with ServoBus(virtual_config, port="sim://?clock=virtual") as b:
+        b.sim_bus.servo(2).boot_time_s = 0.2
+        t0 = b.clock.now()
+        w0 = time.monotonic()
+        b.reboot("tilt", wait_s=1.0)
+        assert b.clock.now() - t0 >= 0.2
+        assert time.monotonic() - w0 < 2.0
+        assert b.ping(2) == 1020
+
+
+def test_sdk_index_error_is_retried_and_port_released(virtual_config):
+    import dynamixel_sdk as sdk
+
+    with ServoBus(virtual_config, port="sim://?clock=virtual") as b:
+        calls = []
+
+        def flaky():
+            calls.append(1)
+            b.handler.is_using = True
+            if len(calls) == 1:
+                raise IndexError("list index out of range")
+            return sdk.COMM_SUCCESS
+
+        assert b._call("flaky", flaky) == sdk.COMM_SUCCESS
+        assert len(calls) == 2 and b.handler.is_using is False
+
+        def broken():
+            b.handler.is_using = True
+            raise IndexError("list index out of range")
+
+        r0 = b.stats["retries"]
+        with pytest.raises(CorruptPacketError, match=r"after 3 attempt"):
+            b._call("broken", broken)
+        assert b.stats["retries"] == r0 + 2 and b.handler.is_using is False
+
+
+@pytest.mark.parametrize("what", ["hold", "torque_off"])
+def test_hold_and_torque_try_every_axis_and_name_all_that_failed(virtual_config, what):
+    with ServoBus(virtual_config, port="sim://?clock=virtual", retries=0) as b:
+        simbus = b.sim_bus
+        n_tilt = len(simbus.servo(2).goal_history)
+        simbus.faults.disconnect(1)
+        simbus.faults.disconnect(3)
+        with pytest.raises(CommTimeoutError, match=r"'pan' \(id 1\), 'roll' \(id 3\)"):
+            b.hold() if what == "hold" else b.torque(False)
+        if what == "hold":
+            assert len(simbus.servo(2).goal_history) == n_tilt + 1   # tilt was still held
+        else:
+            assert simbus.servo(2).read_item("Torque Enable") == 0  # tilt was still released
+        simbus.faults.reconnect(1)
+        simbus.faults.reconnect(3)
+
+
+def test_goal_bytes_never_need_stuffing():
+    from gimbalctl.bus import _le_bytes, _needs_stuffing, _unstuffable
+
+    assert _needs_stuffing(_le_bytes(-131073, 4))          # FF FF FD FF
+    v = _unstuffable(-131073)
+    assert abs(v - -131073) == 1 and not _needs_stuffing(_le_bytes(v, 4))
+    for t in (0, 2048, 4095, -4096 * 31, 4096 * 31, -131072, -131074, 1_048_575):
+        assert _unstuffable(t) == t
+
+
+def test_open_raw_opens_without_ping_or_configure(virtual_config):
+    cfg = load_config(None, port="sim://?clock=virtual", env={})
+    b = ServoBus.open_raw(cfg)
+    try:
+        b.sim_bus.faults.disconnect(2)                 # a configured id that does not answer: fine
+        assert b.configured is False
+        assert b.scan(range(0, 5)) == {1: 1020, 3: 1020}
+        assert [b.sim_bus.servo(i).read_item("Torque Enable") for i in (1, 3)] == [0, 0]
+    finally:
+        b.close()
