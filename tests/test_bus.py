@@ -345,21 +345,23 @@ def test_servo_found_outside_its_limits_is_brought_to_the_limit_gently(tmp_path,
 
 # -- reconnect, multi-turn reboot, reboot on the injected clock, failures on every axis --------------
 
-def _watch_torque(simbus):
-    """Wrap simbus.process (in the test, not in sim/): after every packet, note each servo whose
-    Torque Enable is 0. Returns the list of (time, id) notes."""
-    notes = []
-    orig = simbus.process
+def _watch_torque(bus, simbus):
+    """Wrap ``bus._call`` (every SDK transaction; in the test, not in sim/): after each one, note every
+    servo whose Torque Enable is 0. Returns (notes [(time, id)], calls [count])."""
+    notes, calls = [], [0]
+    orig = bus._call
 
-    def process(data, baud):
-        out = orig(data, baud)
-        for i in simbus.ids:
-            if simbus.servo(i).read_item("Torque Enable") == 0:
-                notes.append((simbus.clock.now(), i))
-        return out
+    def call(*args, **kwargs):
+        try:
+            return orig(*args, **kwargs)
+        finally:
+            calls[0] += 1
+            for i in simbus.ids:
+                if simbus.servo(i).read_item("Torque Enable") == 0:
+                    notes.append((simbus.clock.now(), i))
 
-    simbus.process = process
-    return notes
+    bus._call = call
+    return notes, calls
 
 
 def test_reconnect_to_a_configured_holding_gimbal_never_switches_torque_off(virtual_config):
@@ -368,11 +370,12 @@ def test_reconnect_to_a_configured_holding_gimbal_never_switches_torque_off(virt
         simbus = b.sim_bus
         assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [1, 1, 1]
         goals = [len(simbus.servo(i).goal_history) for i in (1, 2, 3)]
-        notes = _watch_torque(simbus)
         # a second session on the same, already configured, torque-on servos (as every `goto` does)
         b2 = ServoBus(virtual_config, port="sim://?clock=virtual")
         b2.opened, b2.handler = b.opened, b.handler
+        notes, calls = _watch_torque(b2, simbus)
         b2.connect()
+        assert calls[0] > 10
         assert b2.configured and b2.read_strategy == b.read_strategy
         assert notes == [], f"torque went off during the reconnect: {notes[:5]}"
         # and the holding goal was left alone (a new goal := present would let a loaded axis sag)
@@ -388,7 +391,7 @@ def test_configure_turns_torque_off_only_on_the_axis_that_differs(virtual_config
         b.write(3, "Torque Enable", 0)
         b.write(3, "Return Delay Time", 250)         # roll's EEPROM now differs
         b.write(3, "Torque Enable", 1)
-        notes = _watch_torque(simbus)
+        notes, calls = _watch_torque(b, simbus)
         b.configure()
         assert {i for _, i in notes} == {3}
         assert b.read(3, "Return Delay Time") == 0
