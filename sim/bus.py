@@ -37,7 +37,7 @@ from .protocol import (
     INST_CLEAR, INST_FACTORY_RESET, INST_FAST_BULK_READ, INST_FAST_SYNC_READ, INST_PING,
     INST_READ, INST_REBOOT, INST_REG_WRITE, INST_SYNC_READ, INST_SYNC_WRITE, INST_WRITE,
     CorruptPacket, Packet, PacketParser, build_fast_status, build_status, build_status_fast,
-    build_status_u32,
+    build_status_u32, u32_status_prefix, _WORD_TABLE,
 )
 from .servo import _EPOCH, _S32, VirtualServo
 
@@ -406,6 +406,7 @@ class SimulatedBus:
             # Present Position (always readable, servos already advanced): evaluated here from
             # the motion segments, packet from a cached header CRC
             get = by_id.get
+            w = _WORD_TABLE
             for dev_id in prm[4:]:
                 s = get(dev_id)
                 if s is None:
@@ -426,7 +427,17 @@ class SimulatedBus:
                     p += v0 * dt + 0.5 * a * dt * dt
                 pi = math.floor(p + 0.5)
                 _S32.pack_into(mem, 132, pi)
-                out.append(build_status_u32(dev_id, 0x80 if mem[70] else 0, pi))
+                err = 0x80 if mem[70] else 0
+                u = pi & 0xFFFFFFFF
+                if (u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF:  # needs stuffing
+                    out.append(build_status_u32(dev_id, err, pi))
+                    continue
+                # = build_status_u32, with the header CRC state cached on the servo
+                pc = s._sr_prefix
+                if pc[0] != dev_id or pc[1] != err:
+                    pc = s._sr_prefix = u32_status_prefix(dev_id, err)
+                st = w[w[pc[3] ^ (u & 0xFFFF)] ^ (u >> 16)]
+                out.append(pc[2] + u.to_bytes(4, "little") + st.to_bytes(2, "big"))
         else:
             pairs: list = []
             self._sync_read(prm, listening, now, pairs)

@@ -243,12 +243,21 @@ def build_status_u32(dev_id: int, error: int, value: int) -> bytes:
         return build_status(dev_id, error, u.to_bytes(4, "little"))
     pc = _U32_PREFIX.get((dev_id, error))
     if pc is None:
-        prefix = HEADER + bytes((dev_id, 8, 0, INST_STATUS, error))
-        c = crc16(prefix)
-        pc = _U32_PREFIX[(dev_id, error)] = (prefix, ((c & 0xFF) << 8) | (c >> 8))
+        pc = u32_status_prefix(dev_id, error)
     w = _WORD_TABLE
-    st = w[w[pc[1] ^ (u & 0xFFFF)] ^ (u >> 16)]
-    return pc[0] + u.to_bytes(4, "little") + bytes((st >> 8, st & 0xFF))
+    st = w[w[pc[3] ^ (u & 0xFFFF)] ^ (u >> 16)]
+    return pc[2] + u.to_bytes(4, "little") + st.to_bytes(2, "big")
+
+
+def u32_status_prefix(dev_id: int, error: int):
+    """``(dev_id, error, prefix, state)`` for a 4-byte-parameter status packet: the 9 header
+    bytes and the word-table CRC state after them (byte-swapped domain).  The packet for an
+    unsigned 32-bit value ``u`` (not needing stuffing) is ``prefix + u (LE) + st (BE)`` with
+    ``st = W[W[state ^ (u & 0xFFFF)] ^ (u >> 16)]``."""
+    prefix = HEADER + bytes((dev_id, 8, 0, INST_STATUS, error))
+    c = crc16(prefix)
+    pc = _U32_PREFIX[(dev_id, error)] = (dev_id, error, prefix, ((c & 0xFF) << 8) | (c >> 8))
+    return pc
 
 
 def build_fast_status(entries) -> bytes:

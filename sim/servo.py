@@ -217,6 +217,7 @@ class VirtualServo:
         self._prof_type = 0
         self._t = t
         self._hot = (-1,)  # see _hot_params
+        self._sr_prefix = (-1, -1, b"", 0)  # the bus's Present Position reply header cache
         self.goal_history: list[tuple[float, int]] = []
         self.rejected_goals: list[tuple[float, int, int]] = []
         #: None = keep every entry; an int caps both histories (the oldest tenth is dropped

@@ -18,12 +18,19 @@ __all__ = ["SimPortHandler", "SimSerial"]
 
 
 class SimSerial:
-    """The five members of a pyserial object that PortHandler uses, backed by a bus."""
+    """The five members of a pyserial object that PortHandler uses, backed by a bus.
+
+    Received bytes are kept as one immutable ``bytes`` plus a read offset, so the SDK's
+    many small reads (11 bytes, then the rest of each status packet) are one slice each.
+    """
 
     def __init__(self, bus, port: "SimPortHandler") -> None:
         self._bus = bus
+        self._process = bus.process
+        self._faults = bus.faults
         self._port = port
-        self._rx = bytearray()
+        self._rx = b""  # received, not yet read from offset _pos on
+        self._pos = 0
         self._pending: list[tuple[float, bytes]] = []  # (due monotonic time, bytes)
         self.is_open = True
         self.tx_log: list[bytes] | None = None  # set to [] to record every write
@@ -35,19 +42,26 @@ class SimSerial:
         if self.tx_log is not None:
             self.tx_log.append(raw)
         try:
-            reply = self._bus.process(raw, self._port.baudrate)
+            reply = self._process(raw, self._port.baudrate)
         except BaseException:
             # a simulator bug must surface, but must not leave the SDK's port marked busy
             # for ever (its is_using flag is only cleared on the normal paths)
             self._port.is_using = False
             raise
         if reply:
-            latency = self._bus.faults.latency_s
+            latency = self._faults.latency_s
             if latency > 0:
                 self._pending.append((time.monotonic() + latency, reply))
+            elif self._pos >= len(self._rx):
+                self._rx = reply
+                self._pos = 0
             else:
-                self._rx += reply
+                self._append(reply)
         return len(raw)
+
+    def _append(self, data: bytes) -> None:
+        self._rx = self._rx[self._pos:] + data
+        self._pos = 0
 
     def _release(self) -> None:
         if self._pending:
@@ -55,7 +69,7 @@ class SimSerial:
             keep = []
             for due, data in self._pending:
                 if due <= now:
-                    self._rx += data
+                    self._append(data)
                 else:
                     keep.append((due, data))
             self._pending = keep
@@ -63,29 +77,27 @@ class SimSerial:
     def read(self, size: int = 1) -> bytes:
         if self._pending:
             self._release()
-        rx = self._rx
-        if not rx:
-            return b""
-        if size >= len(rx):
-            data = bytes(rx)
-            rx.clear()
-            return data
-        data = bytes(rx[:size])
-        del rx[:size]
+        pos = self._pos
+        end = pos + size
+        data = self._rx[pos:end]
+        self._pos = end
         return data
 
     @property
     def in_waiting(self) -> int:
         self._release()
-        return len(self._rx)
+        return max(0, len(self._rx) - self._pos)
 
     def reset_input_buffer(self) -> None:
-        self._release()
-        self._rx.clear()
+        if self._pending:
+            self._release()
+        self._rx = b""
+        self._pos = 0
 
     def close(self) -> None:
         self.is_open = False
-        self._rx.clear()
+        self._rx = b""
+        self._pos = 0
         self._pending.clear()
 
 

@@ -339,3 +339,24 @@ def test_pty_wire_time_and_fixed_baud():
         port.openPort()
         assert ph.ping(port, 1)[1] != COMM_SUCCESS
         port.closePort()
+
+
+@settings(deadline=None, max_examples=150, derandomize=True)
+@given(st.lists(st.one_of(st.integers(-(2**20), 2**20), st.sampled_from(
+    [-513, -131329, 16646143, -33554688, 0x7FFDFFFF, 2**20 - 1, 0, 4095])), min_size=3, max_size=3),
+    st.booleans())
+def test_fast_sync_read_bytes_equal_reference_packets(positions, alert):
+    """The inline Present Position replies (cached header CRC state, stuffing fallback) are
+    byte for byte the reference build_status of each servo's value."""
+    bus = SimulatedBus(clock=SimClock())
+    for s, v in zip(bus.servos, positions):
+        s.write_item("Operating Mode", 4)
+        s.write_item("Present Position", v)
+    if alert:
+        bus.servo(2).hardware_error("overheating")
+    req = build_instruction(0xFE, 0x82, bytes((132, 0, 4, 0, 3, 1, 2)))
+    for _ in range(2):  # second time through the cached prefixes
+        want = b"".join(build_status(i, 0x80 if (alert and i == 2) else 0,
+                                     bus.servo(i).read_item("Present Position").to_bytes(
+                                         4, "little", signed=True)) for i in (3, 1, 2))
+        assert bus.process(req, BAUD) == want
