@@ -622,9 +622,12 @@ def slerp(q0, q1, t, shortest: bool = True, *, assume_valid: bool = False) -> np
         if np.any(flip):
             b = np.where(flip[..., None], -b, b)
             dot = np.abs(dot)
-    # quaternion-space angle between a and b, accurate for small and large values
-    dm = np.linalg.norm(b - a, axis=-1)
-    dp = np.linalg.norm(b + a, axis=-1)
+    # quaternion-space angle between a and b, accurate for small and large values (the norms as
+    # sqrt(einsum): 2-4x faster than np.linalg.norm on (N, 4), which matters in the planner's loops)
+    dba = b - a
+    dm = np.sqrt(np.einsum("...i,...i->...", dba, dba))
+    np.add(b, a, out=dba)
+    dp = np.sqrt(np.einsum("...i,...i->...", dba, dba))
     theta = 2.0 * np.arctan2(dm, dp)
     tt = t[..., None]
     small = theta < _SLERP_LERP_EPS
@@ -660,14 +663,16 @@ def slerp(q0, q1, t, shortest: bool = True, *, assume_valid: bool = False) -> np
     th = theta[..., None]
     safe_th = np.where(regular[..., None], th, 1.0)
     s = np.sin(safe_th)
-    out_slerp = (np.sin((1.0 - tt) * safe_th) / s) * a + (np.sin(tt * safe_th) / s) * b
-    lerp = (1.0 - tt) * a + tt * b
-    lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True) if np.any(small) else lerp
-    # antipodal: great circle through a perpendicular quaternion, half turn in q-space per t
-    perp = np.stack((-a[..., 1], a[..., 0], -a[..., 3], a[..., 2]), axis=-1)
-    out_anti = np.cos(np.pi * tt) * a + np.sin(np.pi * tt) * perp
-    out = np.where(small[..., None], lerp, out_slerp)
-    out = np.where(antipodal[..., None], out_anti, out)
+    out = (np.sin((1.0 - tt) * safe_th) / s) * a + (np.sin(tt * safe_th) / s) * b
+    if np.any(small):
+        lerp = (1.0 - tt) * a + tt * b
+        lerp = lerp / np.linalg.norm(lerp, axis=-1, keepdims=True)
+        out = np.where(small[..., None], lerp, out)
+    if np.any(antipodal):
+        # great circle through a perpendicular quaternion, half turn in q-space per t
+        perp = np.stack((-a[..., 1], a[..., 0], -a[..., 3], a[..., 2]), axis=-1)
+        out_anti = np.cos(np.pi * tt) * a + np.sin(np.pi * tt) * perp
+        out = np.where(antipodal[..., None], out_anti, out)
     # exact end points whatever the case
     out = np.where(tt == 0.0, a, np.where(tt == 1.0, b, out))
     return out
