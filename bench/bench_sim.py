@@ -12,8 +12,9 @@ alike:
 
 Each cycle: GroupSyncWrite(Goal Position, 4 bytes, ids 1-3).txPacket() then
 GroupSyncRead(Present Position, 4 bytes, ids 1-3).txRxPacket().  Prints median and p99 in
-microseconds and the ratios to the canned floor.  Targets: inproc <= 1.5x canned median;
-pty median <= 300 us.
+microseconds over all cycles, the ratios to the canned floor, the spread of the per-round
+ratio (the box may be shared: a round's transports see the same load), and one PASS/MISS
+line per target.  Targets: inproc <= 1.5x canned median; pty median <= 300 us.
 
     /tmp/venv/bin/python bench/bench_sim.py [--cycles N] [--rounds R]
 """
@@ -169,11 +170,15 @@ def main(argv=None) -> int:
             c.run(200)
             c.failures = 0
         res = {"canned": [], "inproc": [], "pty": []}
+        round_ratio = []  # inproc median / canned median, per round
         per = max(1, args.cycles // args.rounds)
         for _ in range(args.rounds):
-            res["canned"] += canned.run(per)
-            res["inproc"] += inproc.run(per)
+            c = canned.run(per)
+            i = inproc.run(per)
+            res["canned"] += c
+            res["inproc"] += i
             res["pty"] += pty.run(per)
+            round_ratio.append(statistics.median(i) / statistics.median(c))
         pty_port.closePort()
     finally:
         proc.terminate()
@@ -194,11 +199,15 @@ def main(argv=None) -> int:
     for k in ("canned", "inproc", "pty"):
         m, p = med[k]
         print(f"{k:10s} {m:10.1f} {p:10.1f} {m / floor:9.2f} {fails[k]:7d}")
-    ok_in = med["inproc"][0] <= 1.5 * floor
+    rr = sorted(round_ratio)
+    print(f"inproc/canned per round: min {rr[0]:.2f}  median {statistics.median(rr):.2f}  "
+          f"max {rr[-1]:.2f}; simulator share {med['inproc'][0] - floor:.1f} us/cycle")
+    ratio = med["inproc"][0] / floor
+    ok_in = ratio <= 1.5
     ok_pty = med["pty"][0] <= 300.0
-    print(f"target inproc <= 1.5x canned: {'MET' if ok_in else 'NOT MET'} "
-          f"({med['inproc'][0] / floor:.2f}x); simulator share {med['inproc'][0] - floor:.1f} us/cycle")
-    print(f"target pty median <= 300 us: {'MET' if ok_pty else 'NOT MET'} ({med['pty'][0]:.1f} us)")
+    print(f"{'PASS' if ok_in else 'MISS'}  inproc median <= 1.5x canned median: {ratio:.2f}x "
+          f"({med['inproc'][0]:.1f} us vs {floor:.1f} us)")
+    print(f"{'PASS' if ok_pty else 'MISS'}  pty median <= 300 us: {med['pty'][0]:.1f} us")
     return 0
 
 
