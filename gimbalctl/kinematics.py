@@ -186,6 +186,19 @@ class GimbalKinematics:
         return np.abs(np.mod(tilt, np.pi) - 0.5 * np.pi)
 
     @staticmethod
+    def other_branch(joints, near=None) -> np.ndarray:
+        """The other IK branch of the same rotation: ``(pan + pi, pi - tilt, roll + pi)``, ``(..., 3)`` rad,
+        each joint then moved by whole turns to the copy nearest ``near`` (``(3,)`` or broadcasting rad;
+        ``None``: no move). Joint limits are not applied (check with :meth:`within_limits`). The
+        solvers' inner loops use the same formula inline on their float / slice data."""
+        j = GimbalKinematics._joints(joints)
+        b = np.stack((j[..., 0] + _PI, _PI - j[..., 1], j[..., 2] + _PI), axis=-1)
+        if near is not None:
+            ref = GimbalKinematics._joints(near, "near")
+            b = b + _TWO_PI * np.round((ref - b) / _TWO_PI)
+        return b
+
+    @staticmethod
     def orientation_lock_margin(q) -> np.ndarray:
         """Lock margin (rad, ``(...)``) of orientations ``q`` (``(..., 4)`` scalar-first ``(w, x, y, z)``,
         any non-zero norm): :meth:`lock_margin` of their IK solutions, which is the same for both
@@ -610,8 +623,8 @@ class GimbalKinematics:
         u = validate_quat(q, "q").reshape(4)
         u = u / np.linalg.norm(u)
         pan, tilt, roll, *_ = self._branch_a(u[None, :])
-        bases = [np.array([pan[0], tilt[0], roll[0]]),
-                 np.array([pan[0] + np.pi, np.pi - tilt[0], roll[0] + np.pi])]
+        base_a = np.array([pan[0], tilt[0], roll[0]])
+        bases = [base_a, self.other_branch(base_a)]
         lo, hi = self.lower_rad, self.upper_rad
         mid = np.array([
             0.5 * (a + b) if (fa and fb) else (a if fa else (b if fb else 0.0))

@@ -624,9 +624,7 @@ def _branch_candidates(kinematics, quat, near):
     """IK solutions of one orientation near `near`: the nearest one and its other branch
     (pan + pi, pi - tilt, roll + pi), each turn-unwrapped to `near`, filtered by the joint limits."""
     a = np.asarray(kinematics.inverse(quat[None], near=near), dtype=float).reshape(3)
-    b = a + np.array([math.pi, math.pi - 2 * a[1], math.pi])
-    b[1] = math.pi - a[1]
-    b = b + 2 * math.pi * np.round((near - b) / (2 * math.pi))
+    b = GimbalKinematics.other_branch(a, near)
     out = [a]
     if bool(np.all(kinematics.within_limits(b))):
         out.append(b)

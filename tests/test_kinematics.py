@@ -571,3 +571,19 @@ def test_orientation_lock_margin_is_the_joint_margin_to_full_precision():
     assert kin.orientation_lock_margin(q.reshape(100, 200, 4)).shape == (100, 200)
     with pytest.raises(ValueError, match=r"non-zero quaternion"):
         kin.orientation_lock_margin([0.0, 0.0, 0.0, 0.0])
+
+
+def test_other_branch_is_the_same_rotation_nearest_the_reference():
+    rng = np.random.default_rng(23)
+    kin = GimbalKinematics()
+    joints = rng.uniform(-4, 4, size=(500, 3))
+    near = np.array([10.0, -0.5, -7.0])
+    b = kin.other_branch(joints, near)
+    assert rt.quat_angle(kin.forward(b), kin.forward(joints)).max() < 1e-14
+    np.testing.assert_allclose(np.mod(b[:, 1] + joints[:, 1], 2 * np.pi), np.pi, atol=1e-12)
+    assert np.all(np.abs(b - near) <= np.pi + 1e-12)              # the nearest turn copy of every joint
+    # twice is the identity (up to whole turns: pan and roll each gain 2 pi without a reference)
+    np.testing.assert_allclose(kin.other_branch(kin.other_branch(joints), joints), joints, atol=1e-14)
+    np.testing.assert_allclose(kin.other_branch(kin.other_branch(joints)) - joints,
+                               np.broadcast_to([2 * np.pi, 0, 2 * np.pi], joints.shape),
+                               atol=1e-14)
