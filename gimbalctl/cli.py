@@ -1284,23 +1284,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 # ---- sim ------------------------------------------------------------------------------------
 
 def _sim_bus_for(config, bus_file: str | None, clock):
-    """The simulated bus `gimbalctl sim` serves: from ``bus_file``, else from the gimbal config
-    (its ids, models, zero positions and baud rate: the same bus ``sim://`` builds in-process)."""
-    import sim
+    """The simulated bus `gimbalctl sim` serves: the same one ``sim://`` builds in-process
+    (:func:`gimbalctl.ports.build_sim_bus`: from ``bus_file``, else from the gimbal config)."""
+    from gimbalctl.ports import build_sim_bus
 
-    if bus_file is not None:
-        if not Path(bus_file).is_file():
-            raise ConfigError(f"simulated bus file {bus_file!r} not found; expected a TOML file "
-                              "such as config/sim_bus.toml")
-        try:
-            return sim.SimulatedBus.from_toml(bus_file, clock=clock)
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise ConfigError(f"simulated bus file {bus_file!r}: {exc}") from None
-    specs = [sim.ServoSpec(id=ax.id, model=ax.model,
-                           position_ticks=int(round(2048 + ax.zero_deg * 4096.0 / 360.0)),
-                           baud=config.baud)
-             for ax in config.axis_list]
-    return sim.SimulatedBus(specs, clock=clock)
+    return build_sim_bus(config, clock, bus_file)[0]
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -1371,16 +1359,10 @@ def cmd_reboot(args: argparse.Namespace) -> int:
 # ---- scan -----------------------------------------------------------------------------------
 
 def _open_scan_bus(config, baud: int):
-    """A ServoBus opened on the port at ``baud`` without the connect step (no configured id need answer)."""
+    """A ServoBus with only the port open at ``baud`` (no configured id need answer): ServoBus.open_raw."""
     from gimbalctl.bus import ServoBus
 
-    class _ScanBus(ServoBus):
-        def connect(self) -> None:  # scanning: do not ping/configure the configured axes
-            return None
-
-    bus = _ScanBus(config, baud=baud, configure=False)
-    bus.open()
-    return bus
+    return ServoBus.open_raw(config, baud=baud)
 
 
 def cmd_scan(args: argparse.Namespace) -> int:

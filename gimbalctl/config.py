@@ -14,8 +14,9 @@ Every error is a :class:`~gimbalctl.errors.ConfigError` whose message names the 
 value and says what was expected: unknown keys, wrong types, duplicate ids, ``min_deg >= max_deg``,
 limits beyond the servo's physical range (position mode: the servo-space range, after direction and
 zero offset, must lie within one turn, ticks 0..4095 with 2048 = 0 deg; extended position: within
-+-256 turns; tilt and roll may not be extended), velocity or acceleration beyond what the model can do,
-an unknown model, an unsupported baud rate.
++-31 turns, although the servo takes +-256, because dynamixel-sdk does not byte-stuff and -32 turns is
+FF FF FD; tilt and roll may not be extended), velocity or acceleration beyond what the model can do, an
+unknown model, an unsupported baud rate.
 
 Joint space vs servo space: the joint angle is what the kinematics sees; the servo shaft angle is
 ``direction * joint + zero`` (``GimbalKinematics.to_servo``). The servo-space limits that the bus writes
@@ -89,6 +90,10 @@ OPERATING_MODES = {"position": 3, "extended_position": 4}
 TICKS_PER_TURN = 4096
 #: Extended Position mode: Goal Position range +-1,048,575 ticks (+-256 turns).
 EXTENDED_LIMIT_TICKS = 1_048_575
+#: What gimbalctl allows in Extended Position mode: +-31 turns, so that no goal's 4 little-endian bytes
+#: contain FF FF FD (only -131073 = -32 turns does within the servo's range), which dynamixel-sdk 4.1.0
+#: would send without the byte stuffing the protocol requires (protocol2.md sections 1.5, 1.6).
+EXTENDED_SAFE_TICKS = 31 * TICKS_PER_TURN
 
 
 def _deg_to_ticks(servo_deg: float) -> float:
@@ -176,9 +181,14 @@ class AxisConfig:
         return OPERATING_MODES[self.operating_mode]
 
     def servo_limits_deg(self) -> tuple[float, float]:
-        """(low, high) servo shaft angles in degrees (0 = tick 2048) spanned by the joint limits."""
-        a = self.direction * self.min_deg + self.zero_deg
-        b = self.direction * self.max_deg + self.zero_deg
+        """(low, high) servo shaft angles in degrees (0 = tick 2048) spanned by the joint limits, mapped
+        through ``GimbalKinematics.to_servo`` (the one place for directions and zero offsets; this axis
+        alone, in the first slot)."""
+        from gimbalctl.kinematics import GimbalKinematics
+
+        kin = GimbalKinematics(signs=(self.direction, 1, 1), zero_offsets_rad=(math.radians(self.zero_deg), 0, 0))
+        servo = kin.to_servo(np.radians([[self.min_deg, 0.0, 0.0], [self.max_deg, 0.0, 0.0]]))[:, 0]
+        a, b = (float(v) for v in np.degrees(servo))
         return (min(a, b), max(a, b))
 
     def servo_limits_ticks(self) -> tuple[int, int]:
@@ -446,9 +456,12 @@ def _build_axis(name: str, ax: dict, where: str) -> AxisConfig:
                 f"to fit in one turn, ticks 0 ... 4095 = -180.00 ... +179.91 deg, in 'position' mode "
                 f"(use 'extended_position' for multi-turn pan)")
     else:
-        if lo_t < -EXTENDED_LIMIT_TICKS or hi_t > EXTENDED_LIMIT_TICKS:
+        if lo_t < -EXTENDED_SAFE_TICKS or hi_t > EXTENDED_SAFE_TICKS:
             raise ConfigError(
                 f"{where}: keys '{k}.min_deg' = {ax['min_deg']!r} / '{k}.max_deg' = {ax['max_deg']!r} "
-                f"give ticks {lo_t:.0f} ... {hi_t:.0f}: expected within +-{EXTENDED_LIMIT_TICKS} ticks "
-                f"(+-256 turns) in 'extended_position' mode")
+                f"(with direction {axis.direction:+d}, zero_deg {axis.zero_deg!r}) give ticks {lo_t:.0f} "
+                f"... {hi_t:.0f}: expected within +-{EXTENDED_SAFE_TICKS} ticks (+-31 turns) in "
+                f"'extended_position' mode. The servo accepts +-256 turns, but dynamixel-sdk never "
+                f"byte-stuffs what it sends, and a goal of -131073 ticks (-32 turns; bytes FF FF FD FF) "
+                f"would go out unstuffed and be misread (protocol2.md sections 1.5, 1.6)")
     return axis

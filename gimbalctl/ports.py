@@ -49,12 +49,12 @@ import dynamixel_sdk
 
 from gimbalctl.clock import MonotonicClock
 from gimbalctl.config import SDK_BAUD_RATES, GimbalConfig
-from gimbalctl.errors import PortOpenError
+from gimbalctl.errors import ConfigError, PortOpenError
 
 log = logging.getLogger(__name__)
 
 __all__ = ["OpenedPort", "DeliberateTimeout", "open_port", "register_scheme", "usb_latency_timer_ms",
-           "SIM_FORM"]
+           "SIM_FORM", "build_sim_bus"]
 
 SIM_FORM = "sim://[?bus=FILE][&clock=virtual|wall]"
 SIM_TIMEOUT_MARGIN_MS = 5.0
@@ -172,6 +172,34 @@ def _parse_sim(port: str) -> dict[str, str]:
     return opts
 
 
+def build_sim_bus(config: GimbalConfig, clock=None, bus_file: str | os.PathLike | None = None):
+    """The simulated bus behind ``sim://`` and ``gimbalctl sim``: ``(sim.SimulatedBus, description)``.
+
+    From ``bus_file`` (a ``config/sim_bus.toml``-style file) if given, else one virtual servo per
+    configured axis (its id, model and the config's baud) standing at the gimbal's zero: joints 0,
+    through ``GimbalKinematics.to_servo`` (the one place for directions and zero offsets). ``clock``:
+    a sim clock (None: the simulator's wall clock). Raises ConfigError naming the file if it is missing
+    or the simulator cannot read it.
+    """
+    import sim  # only when a simulated bus is asked for
+    from gimbalctl.bus import rad_to_ticks
+
+    if bus_file is not None:
+        path = Path(bus_file)
+        if not path.is_file():
+            raise ConfigError(f"simulated bus file {str(path)!r} not found; expected a TOML file such as "
+                              f"config/sim_bus.toml")
+        try:
+            return sim.SimulatedBus.from_toml(path, clock=clock), f"simulated bus from {path}"
+        except Exception as exc:   # the simulator's own errors (ValueError, KeyError, TOML decode, ...)
+            raise ConfigError(f"simulated bus file {str(path)!r}: {type(exc).__name__}: {exc}; expected a "
+                              f"simulated-bus TOML file such as config/sim_bus.toml") from exc
+    ticks = rad_to_ticks(config.kinematics().to_servo([0.0, 0.0, 0.0]))
+    specs = [sim.ServoSpec(id=ax.id, model=ax.model, position_ticks=int(t), baud=config.baud)
+             for ax, t in zip(config.axis_list, ticks)]
+    return sim.SimulatedBus(specs, clock=clock), "simulated gimbal from the configuration"
+
+
 @register_scheme("sim://")
 def _open_sim(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
     opts = _parse_sim(port)
@@ -179,20 +207,10 @@ def _open_sim(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
     from sim.transport import SimPortHandler
 
     clock = sim.SimClock() if opts.get("clock") == "virtual" else sim.WallClock()
-    if "bus" in opts:
-        bus_file = Path(opts["bus"])
-        if not bus_file.is_file():
-            raise PortOpenError(f"port {port!r}: bus file {str(bus_file)!r} not found; expected a "
-                                f"simulated-bus TOML file such as config/sim_bus.toml")
-        bus = sim.SimulatedBus.from_toml(bus_file, clock=clock)
-        what = f"simulated bus from {bus_file}"
-    else:
-        specs = []
-        for ax in config.axis_list:
-            ticks = int(round(2048 + ax.zero_deg * 4096.0 / 360.0))
-            specs.append(sim.ServoSpec(id=ax.id, model=ax.model, position_ticks=ticks, baud=config.baud))
-        bus = sim.SimulatedBus(specs, clock=clock)
-        what = "simulated gimbal from the configuration"
+    if "bus" in opts and not Path(opts["bus"]).is_file():
+        raise PortOpenError(f"port {port!r}: bus file {opts['bus']!r} not found; expected a "
+                            f"simulated-bus TOML file such as config/sim_bus.toml")
+    bus, what = build_sim_bus(config, clock, opts.get("bus"))
 
     handler_cls = type("SimPortHandlerDeliberate", (DeliberateTimeout, SimPortHandler), {})
     handler = handler_cls(bus, port_name=port)

@@ -50,12 +50,12 @@ def sim_gimbal(virtual_config):
 
 
 def make_sim_bus(config: GimbalConfig, clock=None):
-    """A sim.SimulatedBus with one servo per configured axis (id, model, at its zero, config baud)."""
+    """A sim.SimulatedBus with one servo per configured axis (id, model, at its zero, config baud): the
+    bus ``sim://`` builds (gimbalctl.ports.build_sim_bus), on the wall clock unless ``clock`` is given."""
     import sim
+    from gimbalctl.ports import build_sim_bus
 
-    specs = [sim.ServoSpec(id=a.id, model=a.model, position_ticks=int(round(2048 + a.zero_deg * 4096 / 360)),
-                           baud=config.baud) for a in config.axis_list]
-    return sim.SimulatedBus(specs, clock=clock if clock is not None else sim.WallClock())
+    return build_sim_bus(config, clock if clock is not None else sim.WallClock())[0]
 
 
 @pytest.fixture

@@ -64,6 +64,25 @@ def test_bad_port_strings(gimbal_config, port, pattern):
         ports.open_port(port, 1_000_000, gimbal_config)
 
 
+def test_unreadable_sim_bus_file_is_a_config_error_naming_it(gimbal_config, tmp_path):
+    from gimbalctl.errors import ConfigError
+
+    bad = tmp_path / "broken_bus.toml"
+    bad.write_text("[[servo]]\nid = 'x'\n")
+    with pytest.raises(ConfigError, match=r"broken_bus.toml"):
+        ports.open_port(f"sim://?bus={bad}", 1_000_000, gimbal_config)
+
+
+def test_sim_servos_start_at_the_gimbal_zero_through_the_kinematics(tmp_path):
+    p = tmp_path / "g.toml"
+    p.write_text("[axes.pan]\ndirection = -1\nzero_deg = 100.0\nmin_deg = -400.0\nmax_deg = 400.0\n"
+                 "[axes.roll]\ndirection = -1\nzero_deg = -12.345\nmin_deg = -33.3\nmax_deg = 29.9\n")
+    cfg = load_config(p, port="sim://?clock=virtual", env={})
+    with ServoBus(cfg) as b:
+        joints = cfg.kinematics().from_servo(b.read_state().position_rad)
+        np.testing.assert_allclose(joints, 0.0, atol=0.5 * 2 * math.pi / 4096)
+
+
 def test_baud_outside_sdk_whitelist(gimbal_config):
     with pytest.raises(PortOpenError, match=r"baud rate 4500000 is not supported.*4000000"):
         ports.open_port("sim://", 4_500_000, gimbal_config)

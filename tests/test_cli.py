@@ -615,6 +615,33 @@ def test_absent_servo_exit_4(tmp_path, capsys):
     assert "id 2" in err and "gimbalctl scan" in err
 
 
+def test_unreadable_sim_bus_file_is_a_config_error_naming_the_file(tmp_path, capsys):
+    bus = tmp_path / "bad_bus.toml"
+    bus.write_text("[[servo]]\nid = 'one'\nmodel = 3\n")
+    assert cli.main(["--port", f"sim://?bus={bus}&clock=virtual", "status"]) == 3
+    err = capsys.readouterr().err
+    assert "configuration error" in err and "bad_bus.toml" in err and "internal error" not in err
+
+
+def test_sim_bus_for_is_the_ports_sim_bus(tmp_path):
+    """`gimbalctl sim` serves the same bus sim:// builds: servos at the gimbal's zero via the kinematics."""
+    from gimbalctl.config import load_config
+    from gimbalctl.ports import build_sim_bus
+
+    cfgfile = tmp_path / "g.toml"
+    cfgfile.write_text("[axes.tilt]\ndirection = -1\nzero_deg = 30.0\nmin_deg = -40.0\nmax_deg = 60.0\n")
+    cfg = load_config(cfgfile, env={})
+    a = cli._sim_bus_for(cfg, None, None)
+    b = build_sim_bus(cfg)[0]
+    for i in (1, 2, 3):
+        assert a.servo(i).read_item("Present Position") == b.servo(i).read_item("Present Position")
+    assert a.servo(2).read_item("Present Position") == round(2048 + 30.0 * 4096 / 360)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("not = [valid")
+    with pytest.raises(cli.ConfigError, match=r"bad.toml"):
+        cli._sim_bus_for(cfg, str(bad), None)
+
+
 def test_bad_sim_option_exit_4(capsys):
     assert cli.main(["--port", "sim://?clock=sundial", "status"]) == 4
     assert "sundial" in capsys.readouterr().err

@@ -70,7 +70,7 @@ def test_servo_limits_in_ticks():
 def test_direction_and_zero_move_servo_limits(tmp_path):
     p = _write(tmp_path, "[axes.tilt]\ndirection = -1\nzero_deg = 30.0\nmin_deg = -100.0\nmax_deg = 90.0\n")
     t = load_config(p, env={}).axes["tilt"]
-    assert t.servo_limits_deg() == (-60.0, 130.0)
+    assert t.servo_limits_deg() == pytest.approx((-60.0, 130.0), abs=1e-9)
 
 
 # -- precedence ------------------------------------------------------------------------------------
@@ -117,7 +117,10 @@ BAD_INPUTS = [
     ('[axes.roll]\nmin_deg = 10.0\nmax_deg = 10.0\n', r"'axes.roll.min_deg' = 10.0 is not below 'axes.roll.max_deg' = 10.0"),
     ('[axes.roll]\nmin_deg = -190.0\n', r"'axes.roll.min_deg' = -190.0.*fit in one turn"),
     ('[axes.tilt]\nzero_deg = 90.0\n', r"'axes.tilt.min_deg' = -120.0.*zero_deg 90.0.*one turn"),
-    ('[axes.pan]\nmin_deg = -100000.0\n', r"'axes.pan.min_deg' = -100000.0.*256 turns"),
+    ('[axes.pan]\nmin_deg = -100000.0\n', r"'axes.pan.min_deg' = -100000.0.*31 turns"),
+    # -32 turns is FF FF FD FF on the wire, which dynamixel-sdk would send unstuffed
+    ('[axes.pan]\nmin_deg = -11600.0\n', r"'axes.pan.min_deg' = -11600.0.*31 turns.*byte-stuffs.*-131073"),
+    ('[axes.pan]\ndirection = -1\nmax_deg = 11500.0\n', r"'axes.pan.max_deg' = 11500.0.*direction -1.*31 turns"),
     ('[axes.tilt]\noperating_mode = "extended_position"\n', r"'axes.tilt.operating_mode' = 'extended_position'.*only pan"),
     ('[axes.pan]\noperating_mode = "velocity"\n', r"'axes.pan.operating_mode' = 'velocity'.*one of"),
     ('[axes.pan]\nmodel = "MX-28"\n', r"'axes.pan.model' = 'MX-28'.*known model"),

@@ -164,9 +164,17 @@ def test_record_written_when_aborted_by_keyboard_interrupt(sim_gimbal, tmp_path)
 
 def test_close_hold_or_release(virtual_config):
     g = Gimbal.connect(virtual_config)
+    simbus = g.sim_bus
+    g.move_to(q_of(30.0, 20.0, -10.0))
+    pos = [simbus.servo(i).read_item("Present Position") for i in (1, 2, 3)]
     g.close()
-    g.close()
-    assert g.sim_bus is None or True
+    g.close()                                  # idempotent
+    assert g.bus.handler is None               # the port is closed
+    # hold (the default on_exit): torque stays on, goal = where it is, and it stays there
+    assert [simbus.servo(i).read_item("Torque Enable") for i in (1, 2, 3)] == [1, 1, 1]
+    assert [simbus.servo(i).goal_history[-1][1] for i in (1, 2, 3)] == pos
+    simbus.clock.advance(1.0)
+    assert [simbus.servo(i).read_item("Present Position") for i in (1, 2, 3)] == pos
     cfg = virtual_config.replace(on_exit="release")
     g = Gimbal.connect(cfg)
     simbus = g.sim_bus
@@ -178,7 +186,8 @@ def test_close_hold_or_release(virtual_config):
 def test_pty_transport_move(pty_sim, gimbal_config):
     path, simbus = pty_sim
     cfg = gimbal_config.replace(port=path)
-    with Gimbal.connect(cfg) as g:
+    # a correctness test, not a latency one: a generous packet timeout so a loaded box cannot flake it
+    with Gimbal.connect(cfg, packet_timeout_ms=200.0) as g:
         assert g.sim_bus is None              # a plain device path: the controller cannot tell
         target = q_of(20.0, 10.0, -5.0)
         res = g.move_to(target)
@@ -413,3 +422,63 @@ def test_move_to_validates_the_quaternion(sim_gimbal):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         g.move_to([1.0005, 0, 0, 0])                # within 1e-3: silent
+
+
+# -- configs with direction -1 and non-zero zero_deg: every goal within the servo-space limits ----------
+
+ADVERSE_AXES = {
+    "all reversed, offset, narrow": {
+        "pan": dict(direction=-1, zero_deg=45.0, min_deg=-90.0, max_deg=90.0, operating_mode="position"),
+        "tilt": dict(direction=-1, zero_deg=33.3, min_deg=-41.7, max_deg=57.3),
+        "roll": dict(direction=-1, zero_deg=-12.345, min_deg=-33.3, max_deg=29.9)},
+    "extended pan reversed": {
+        "pan": dict(direction=-1, zero_deg=100.0, min_deg=-400.0, max_deg=400.0),
+        "tilt": dict(direction=1, zero_deg=-20.0, min_deg=-60.0, max_deg=80.0)},
+}
+
+
+def _adverse_config(tmp_path, axes):
+    lines = ['port = "sim://?clock=virtual"']
+    for name, d in axes.items():
+        lines.append(f"[axes.{name}]")
+        lines += [f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {v!r}" for k, v in d.items()]
+    p = tmp_path / "adverse.toml"
+    p.write_text("\n".join(lines) + "\n")
+    from gimbalctl.config import load_config
+
+    return load_config(p, env={})
+
+
+@pytest.mark.parametrize("case", sorted(ADVERSE_AXES))
+def test_reversed_and_offset_axes_move_with_every_goal_within_servo_limits(tmp_path, case):
+    import warnings
+
+    cfg = _adverse_config(tmp_path, ADVERSE_AXES[case])
+    targets = [(80, 50, 20), (0, 57.3, 0), (0, -40, 29.9), (0, 0, -33.3), (-60, -35, 25), (350, 10, 0),
+               (0, 0, 0)]
+    reached, refused = 0, []
+    with Gimbal.connect(cfg) as g:
+        np.testing.assert_allclose(g.joints(), 0.0, atol=TICK_RAD)   # the sim starts at the gimbal zero
+        for tg in targets:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    g.move_to(q_of(*tg))
+            except UnreachableError:
+                refused.append(tg)
+                continue
+            reached += 1
+            err = math.degrees(float(quat_angle(g.orientation(), q_of(*tg))))
+            assert err < 0.1, (tg, err)
+        assert reached >= 5, refused
+        goals_within_limits(g)
+        # and the servo-space limits really are the mapped joint limits
+        for ax in cfg.axis_list:
+            lo, hi = ax.servo_limits_ticks()
+            j = np.radians([ax.min_deg, ax.max_deg])
+            k = list(IDS).index(ax.name)
+            full = np.zeros((2, 3))
+            full[:, k] = j
+            servo_deg = np.degrees(g.kinematics.to_servo(full)[:, k])
+            assert lo == math.ceil(2048 + servo_deg.min() * 4096 / 360 - 1e-9)
+            assert hi == math.floor(2048 + servo_deg.max() * 4096 / 360 + 1e-9)
