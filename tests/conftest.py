@@ -95,7 +95,9 @@ def transport_bus(request, gimbal_config):
 
         simbus = make_sim_bus(gimbal_config)
         with PtyServer(simbus, baud=gimbal_config.baud) as server:
-            b = ServoBus(gimbal_config, port=server.device_path).open()
+            # contract tests check correctness, not latency: a generous packet timeout (200 ms) so a
+            # loaded box cannot make them flake (the timeout tests scale their bounds with it)
+            b = ServoBus(gimbal_config, port=server.device_path, packet_timeout_ms=200.0).open()
             try:
                 yield BusUnderTest(kind, b, simbus, time.sleep)
             finally:
