@@ -693,7 +693,7 @@ def cmd_goto(args: argparse.Namespace) -> int:
     from gimbalctl.trajectory import plan_move
 
     with _connect(config) as g:
-        start = np.asarray(g.joints(), dtype=float)
+        start = np.asarray(g.planning_joints(), dtype=float)   # a servo a tick past a limit is on it
         traj = plan_move(start, target, g.kinematics, config.max_velocity_rad_s(),
                          config.max_accel_rad_s2(), duration=args.duration,
                          on_lock=config.on_lock, lock_warn_rad=config.lock_warn_rad)
@@ -1003,7 +1003,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     config = _with_on_lock(_load_config(args), args.on_lock)
     spec = _load_trajectory(args.file)
     with _connect(config) as g:
-        start = np.asarray(g.joints(), dtype=float)
+        start = np.asarray(g.planning_joints(), dtype=float)   # a servo a tick past a limit is on it
         traj = _plan_spec(spec, config, on_lock=config.on_lock, start_joints=start)
         # Warnings (gimbal lock) were printed while planning, before anything moves.
         if not _want_json(args):

@@ -233,6 +233,12 @@ class Gimbal:
         """Present joint angles (3,) rad [pan, tilt, roll]."""
         return self._read()[1]
 
+    def planning_joints(self) -> np.ndarray:
+        """Present joints (3,) rad to plan from: clamped onto a limit when within
+        ``LIMIT_SLACK_TICKS`` outside it (a servo settling a tick past its limit under load), so a plan
+        from here is not refused. Use this, not :meth:`joints`, as a planner's ``start_joints``."""
+        return self._planning_joints(self.joints())
+
     def orientation(self) -> np.ndarray:
         """Present orientation, quaternion (4,) scalar-first (w, x, y, z): forward kinematics of joints()."""
         return self.kinematics.forward(self.joints())

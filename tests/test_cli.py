@@ -941,3 +941,24 @@ def test_default_port_plays_in_real_time(tmp_path):
     s = json.loads(r.stdout)
     assert s["planned_duration_s"] == pytest.approx(0.6, abs=0.01)
     assert s["elapsed_s"] >= 0.6 and wall >= 0.6
+
+
+def test_goto_from_a_servo_one_tick_past_its_limit(monkeypatch, capsys):
+    """The CLI plans from Gimbal.planning_joints: a tilt settled one tick past its limit tick does not
+    make every later goto unreachable."""
+    from gimbalctl.controller import Gimbal
+
+    orig_connect = Gimbal.connect.__func__
+
+    def connect(cls, config=None, **kw):
+        g = orig_connect(cls, config, **kw)
+        s = g.sim_bus.servo(2)
+        hi = config.axes["tilt"].servo_limits_ticks()[1]
+        s.write_item("Torque Enable", 0)
+        s.write_item("Present Position", hi + 1)
+        g.bus.torque(True)            # held at its limit (the goal is clamped), one tick past it
+        s.write_item("Present Position", hi + 1)
+        return g
+
+    monkeypatch.setattr(Gimbal, "connect", classmethod(connect))
+    assert cli.main(["--port", VPORT, "goto", "--euler", "0,0,0"]) == 0, capsys.readouterr().err
