@@ -114,7 +114,7 @@ def _validate(q, name: str):
     if np.isfinite(norm2).all() and (norm2 > 0.0).all():
         return arr, norm2  # fast path: NaN and inf would have propagated into norm2
     if not np.isfinite(arr).all():
-        _raise_first_nonfinite_row(arr, name)
+        _raise_first_nonfinite(arr, name)
     zero = ~(norm2 > 0.0)
     if zero.any():
         i = _first_bad(zero)
@@ -148,27 +148,27 @@ def _validate_vectors(v, name: str, size: int = 3) -> np.ndarray:
     if arr.ndim == 0 or arr.shape[-1] != size:
         raise ValueError(f"{name} must have shape (..., {size}); got shape {arr.shape}")
     if not np.isfinite(arr).all():
-        _raise_first_nonfinite_row(arr, name)
+        _raise_first_nonfinite(arr, name)
     return arr
 
 
-def _raise_first_nonfinite_row(arr: np.ndarray, name: str):
-    """ValueError naming ``name``, the index and the value of the first row (last axis) with a NaN/inf."""
-    i = _first_bad(~np.isfinite(arr).all(axis=-1))
+def _raise_first_nonfinite(arr: np.ndarray, name: str, item_ndim: int = 1):
+    """ValueError naming ``name``, the index and the value of the first item with a NaN/inf; an item
+    is an element (``item_ndim`` 0), a row of the last axis (1: vectors, quaternions) or a matrix of
+    the last two axes (2)."""
+    batch = arr.shape[: arr.ndim - item_ndim]
+    item = arr.shape[arr.ndim - item_ndim:]
+    axes = tuple(range(arr.ndim - item_ndim, arr.ndim))
+    i = _first_bad(~np.isfinite(arr).all(axis=axes))
     raise ValueError(
-        f"{name} must be finite; got {name}{_fmt_index(arr.shape[:-1], i)} = "
-        f"{arr.reshape(-1, arr.shape[-1])[i].tolist()}"
+        f"{name} must be finite; got {name}{_fmt_index(batch, i)} = {arr.reshape((-1,) + item)[i].tolist()}"
     )
 
 
 def _validate_finite(a, name: str) -> np.ndarray:
     arr = _as_float_array(a, name)
-    finite = np.isfinite(arr)
-    if not finite.all():
-        i = _first_bad(~finite)
-        raise ValueError(
-            f"{name} must be finite; got {name}{_fmt_index(arr.shape, i)} = {arr.reshape(-1)[i]}"
-        )
+    if not np.isfinite(arr).all():
+        _raise_first_nonfinite(arr, name, item_ndim=0)
     return arr
 
 
@@ -301,12 +301,8 @@ def matrix_to_quat(m) -> np.ndarray:
     m = _as_float_array(m, "m")
     if m.ndim < 2 or m.shape[-2:] != (3, 3):
         raise ValueError(f"m must be rotation matrices of shape (..., 3, 3); got shape {m.shape}")
-    finite = np.isfinite(m).all(axis=(-2, -1))
-    if not finite.all():
-        i = _first_bad(~finite)
-        raise ValueError(
-            f"m must be finite; got m{_fmt_index(m.shape[:-2], i)} = {m.reshape(-1, 3, 3)[i].tolist()}"
-        )
+    if not np.isfinite(m).all():
+        _raise_first_nonfinite(m, "m", item_ndim=2)
     # orthogonality / handedness check (loose: accept rounding noise of composed matrices)
     mtm = np.einsum("...ji,...jk->...ik", m, m)
     orth_err = np.abs(mtm - np.eye(3)).max(axis=(-2, -1))
