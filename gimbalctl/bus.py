@@ -891,7 +891,9 @@ class ServoBus:
             if turns:
                 self.turn_offset_ticks[k] += turns * TICKS_PER_TURN
                 log.warning("axis %r (servo id %d): the reboot rebased its position into one turn "
-                            "(%d -> %d ticks); %+d whole turn(s) restored in gimbalctl (the servo itself "
-                            "does not keep them over a power cycle)", ax.name, ax.id, before, after, turns)
+                            "(%d -> %d ticks); %+d whole turn(s) restored for this connection only: the "
+                            "servo does not store them, so a new connection (e.g. the next gimbalctl "
+                            "command) takes the angle within one turn of zero", ax.name, ax.id, before,
+                            after, turns)
         if self._configure and torque_on:
             self._torque_on_at_present(ax)
