@@ -137,41 +137,18 @@ _UNPACKERS = [struct.Struct(f"<{k}H").unpack_from for k in range(64)]
 _PREFIX_STATE: dict = {}  # first 12 bytes of a packet -> word-table state after them
 
 
-def _crc_ok(data: bytes, m: int) -> bool:
-    """True when the CRC-16 of ``data[:m]`` equals the little-endian word at ``data[m]``.
-
-    No slicing of the body: the word table runs in the byte-swapped state domain and is
-    compared at the end.  The state after the first 12 bytes (header, ID, LENGTH, instruction
-    and, for Sync Write/Read, address and data length: the same every cycle of a stream) is
-    memoised, so a 3-servo Sync Write costs 7.5 table steps instead of 13.5.
-    """
+def _prefix_state(pre: bytes) -> int:
+    """Word-table state after the 12 bytes ``pre`` (memoised in _PREFIX_STATE)."""
     w = _WORD_TABLE
-    if m >= 16:
-        pre = data[:12]
-        s = _PREFIX_STATE.get(pre)
-        if s is None:
-            s = 0
-            for word in _UNPACKERS[6](data):
-                s = w[s ^ word]
-            if len(_PREFIX_STATE) >= 1024:
-                _PREFIX_STATE.clear()
-            _PREFIX_STATE[pre] = s
-        half = (m - 12) >> 1
-        words = (_UNPACKERS_AT[half] if half < 64 else struct.Struct(f"<{half}H").unpack_from)(
-            data, 12)
-    else:
-        s = 0
-        words = _UNPACKERS[m >> 1](data)
-    for word in words:
+    s = 0
+    for word in _UNPACKERS[6](pre):
         s = w[s ^ word]
-    if m & 1:
-        crc = ((s & 0xFF) << 8) | (s >> 8)
-        crc = ((crc & 0xFF) << 8) ^ CRC_TABLE[(crc >> 8) ^ data[m - 1]]
-        return crc == data[m] | (data[m + 1] << 8)
-    return s == (data[m] << 8) | data[m + 1]
+    if len(_PREFIX_STATE) >= 1024:
+        _PREFIX_STATE.clear()
+    _PREFIX_STATE[pre] = s
+    return s
 
 
-_UNPACKERS_AT = _UNPACKERS  # unpack_from(buffer, offset) (same bound methods, named for intent)
 _tuple_new = tuple.__new__
 
 
@@ -346,20 +323,47 @@ class PacketParser:
             n = len(data)
             if n >= 10 and data[:4] == HEADER:
                 length = data[5] | (data[6] << 8)
-                if length + 7 == n and 3 <= length <= MAX_LENGTH and data[4] in _VALID_IDS \
-                        and _crc_ok(data, n - 2):
-                    inst = data[7]
-                    if inst == INST_STATUS:
-                        res = []
+                if length + 7 == n and 3 <= length <= MAX_LENGTH and data[4] in _VALID_IDS:
+                    # CRC check in place: the word table runs in the byte-swapped state
+                    # domain (compared with the stored CRC at the end, no slice of the body),
+                    # the state after the first 12 bytes (header .. Sync data length: the
+                    # same every cycle of a stream) memoised.  Written out here rather than
+                    # called: inside an SDK round trip each extra function touched costs
+                    # more than its opcodes (measured, bench/bench_sim.py)
+                    m = n - 2
+                    w = _WORD_TABLE
+                    if m >= 16:
+                        pre = data[:12]
+                        st = _PREFIX_STATE.get(pre)
+                        if st is None:
+                            st = _prefix_state(pre)
+                        half = (m - 12) >> 1
+                        words = (_UNPACKERS[half] if half < 64
+                                 else struct.Struct(f"<{half}H").unpack_from)(data, 12)
                     else:
-                        prm = data[8:n - 2]
-                        if _PAT_STUFFED in prm:
-                            prm = prm.replace(_PAT_STUFFED, _PAT)
-                        res = [_tuple_new(Packet, (data[4], inst, prm, n))]
-                    if len(seen) >= 512:
-                        seen.clear()
-                    seen[data] = res
-                    return res
+                        st = 0
+                        words = _UNPACKERS[m >> 1](data)
+                    for word in words:
+                        st = w[st ^ word]
+                    if m & 1:
+                        crc = ((st & 0xFF) << 8) | (st >> 8)
+                        ok = (((crc & 0xFF) << 8) ^ CRC_TABLE[(crc >> 8) ^ data[m - 1]]) \
+                            == data[m] | (data[m + 1] << 8)
+                    else:
+                        ok = st == (data[m] << 8) | data[m + 1]
+                    if ok:
+                        inst = data[7]
+                        if inst == INST_STATUS:
+                            res = []
+                        else:
+                            prm = data[8:m]
+                            if _PAT_STUFFED in prm:
+                                prm = prm.replace(_PAT_STUFFED, _PAT)
+                            res = [_tuple_new(Packet, (data[4], inst, prm, n))]
+                        if len(seen) >= 512:
+                            seen.clear()
+                        seen[data] = res
+                        return res
         buf += data
         out: list = []
         while True:

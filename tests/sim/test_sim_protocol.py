@@ -120,6 +120,29 @@ def test_parser_frames_by_length_and_accepts_unstuffed_payload():
     assert pkt.params == H("7400FFFFFDFF")
 
 
+@settings(deadline=None, max_examples=300, derandomize=True)
+@given(st.binary(min_size=1, max_size=60), st.sampled_from([0x02, 0x03, 0x82, 0x83, 0x92]),
+       st.integers(0, 0xFE), st.integers(-1, 70), st.integers(0, 7))
+def test_parser_fast_path_accepts_exactly_the_valid_crc(params, inst, dev, flip, bit):
+    """The one-packet fast path (CRC in place, memoised 12-byte prefix state) accepts a packet
+    iff its CRC is right, for short and long, odd and even bodies; a flipped bit anywhere is
+    refused (never a Packet)."""
+    if dev in (0xFD,):
+        dev = 1
+    pkt = build_instruction(dev, inst, params, stuffed=False)
+    got = PacketParser().feed(pkt)
+    assert got == [Packet(dev, inst, destuff(params), len(pkt))]
+    assert crc16_bytewise(pkt[:-2]) == pkt[-2] | (pkt[-1] << 8)
+    if 0 <= flip < len(pkt) - 7:  # a bit of ID .. CRC, keeping the header and LENGTH
+        bad = bytearray(pkt)
+        k = 4 if flip == 0 else 6 + flip
+        if k in (5, 6):
+            k = 7
+        bad[k] ^= 1 << bit
+        out = PacketParser().feed(bytes(bad))
+        assert not any(isinstance(x, Packet) for x in out)
+
+
 def test_parser_garbage_split_and_back_to_back():
     p = PacketParser()
     a = build_instruction(1, 1)
