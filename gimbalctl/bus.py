@@ -558,7 +558,8 @@ class ServoBus:
             return
         k = self.ids.index(ax.id)
         present = self.read(ax.id, "Present Position") + int(self.turn_offset_ticks[k])
-        log.warning("axis %r (servo id %d, extended position): powered up or rebooted since it was last "
+        known = self.opened is not None and self.opened.turn_count_known
+        log.log(logging.INFO if known else logging.WARNING, "axis %r (servo id %d, extended position): powered up or rebooted since it was last "
                     "configured; the servo does not keep its turn count, so its angle (%.1f deg) is taken "
                     "within one turn of zero: if it was turned by whole turns while off, the limits %g ... %g "
                     "deg are off by those turns", ax.name, ax.id,

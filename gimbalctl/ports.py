@@ -100,6 +100,9 @@ class OpenedPort:
     timeout_margin_ms: float
     device: str | None = None          # the serial device path, if any
     latency_timer_ms: int | None = None  # USB-serial latency timer, if known
+    #: True when the backend knows every servo's whole turns at power-up (a simulated bus created
+    #: by this process); a real servo forgets them over a power cycle.
+    turn_count_known: bool = False
 
     def close(self) -> None:
         """Close the handler; safe to call twice, and before a successful open."""
@@ -220,7 +223,7 @@ def _open_sim(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
     clock_name = "virtual clock" if opts.get("clock") == "virtual" else "wall clock"
     return OpenedPort(handler=handler, clock=clock, sim_bus=bus,
                       description=f"{port} ({what}, {clock_name}, {baud} bps)",
-                      timeout_margin_ms=SIM_TIMEOUT_MARGIN_MS)
+                      timeout_margin_ms=SIM_TIMEOUT_MARGIN_MS, turn_count_known=True)
 
 
 # -- serial device paths ---------------------------------------------------------------------------

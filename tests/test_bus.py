@@ -449,12 +449,25 @@ def test_extended_pan_keeps_its_turns_over_a_reboot(virtual_config, caplog):
         assert math.degrees(b.read_state().position_rad[0]) == pytest.approx(710.0, abs=0.1)
 
 
-def test_fresh_extended_servo_warns_that_the_turn_count_is_not_kept(virtual_config, caplog):
-    with caplog.at_level("WARNING", logger="gimbalctl.bus"):
+@pytest.mark.parametrize("turn_count_known", [False, True])
+def test_fresh_extended_servo_warns_that_the_turn_count_is_not_kept(virtual_config, caplog, monkeypatch,
+                                                                    turn_count_known):
+    """A real servo forgets its turns over a power cycle: warned. A simulated bus this process built
+    knows them (no warning, the same text at INFO)."""
+    import dataclasses
+
+    from gimbalctl import ports
+
+    sim_opener = ports._SCHEMES["sim://"]
+    monkeypatch.setitem(ports._SCHEMES, "sim://", lambda *a: dataclasses.replace(
+        sim_opener(*a), turn_count_known=turn_count_known))
+    with caplog.at_level("INFO", logger="gimbalctl.bus"):
         b = ServoBus(virtual_config, port="sim://?clock=virtual").open()
     try:
-        msgs = [r.getMessage() for r in caplog.records if "turn count" in r.getMessage()]
-        assert len(msgs) == 1 and "'pan'" in msgs[0] and "within one turn of zero" in msgs[0]
+        recs = [r for r in caplog.records if "turn count" in r.getMessage()]
+        assert len(recs) == 1 and "'pan'" in recs[0].getMessage()
+        assert "within one turn of zero" in recs[0].getMessage()
+        assert recs[0].levelname == ("INFO" if turn_count_known else "WARNING")
         caplog.clear()
         with caplog.at_level("WARNING", logger="gimbalctl.bus"):
             b.configure()                              # not freshly booted any more: no warning
