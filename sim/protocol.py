@@ -328,8 +328,8 @@ class PacketParser:
                     # domain (compared with the stored CRC at the end, no slice of the body),
                     # the state after the first 12 bytes (header .. Sync data length: the
                     # same every cycle of a stream) memoised.  Written out here rather than
-                    # called: inside an SDK round trip each extra function touched costs
-                    # more than its opcodes (measured, bench/bench_sim.py)
+                    # called (one call fewer per packet; the end-to-end gain is within the
+                    # noise of bench/bench_sim.py on a shared box)
                     m = n - 2
                     w = _WORD_TABLE
                     if m >= 16:
