@@ -454,6 +454,28 @@ class GimbalKinematics:
         v = np.clip(a + _TWO_PI * k, lo, hi)
         return np.where(k_lo <= k_hi, v, np.nan)
 
+    def reachable(self, q) -> np.ndarray:
+        """Boolean ``(...)``: whether each orientation ``q`` (``(..., 4)`` scalar-first ``(w, x, y, z)``,
+        any non-zero norm) has an IK solution within the joint limits (either branch, any turn copy).
+
+        Vectorised, no path continuity (it answers "could :meth:`inverse` solve this sample alone").
+        Samples within ``pole_tol`` of the pole count as reachable (there the split of pan and roll is
+        free and :meth:`inverse` decides). Raises ``ValueError`` for a bad ``q``.
+        """
+        arr = validate_quat(q, "q")
+        flat = arr.reshape(-1, 4)
+        flat = flat / np.max(np.abs(flat), axis=1, keepdims=True)
+        pan, tilt, roll, cos_tilt, *_ = self._branch_a(flat)
+        ok_a = np.ones(len(flat), dtype=bool)
+        ok_b = np.ones(len(flat), dtype=bool)
+        for i, (va, vb) in enumerate(((pan, pan + _PI), (tilt, _PI - tilt), (roll, roll + _PI))):
+            if self._unlimited[i]:
+                continue
+            ok_a &= ~np.isnan(self._copy_vec(va, 0.0, i))
+            ok_b &= ~np.isnan(self._copy_vec(vb, 0.0, i))
+        out = ok_a | ok_b | (cos_tilt < self.pole_tol)
+        return out.reshape(arr.shape[:-1])
+
     def inverse(self, q, near=None) -> np.ndarray:
         """Joint angles ``[pan, tilt, roll]`` (rad) for scalar-first quaternions ``(w, x, y, z)``.
 

@@ -65,7 +65,9 @@ class LockReport:
     max_deviation_rad: largest orientation deviation from the requested path that the detour accepted
     between waypoints (0 when none); unavoidable: labels of waypoints that themselves lie inside the
     threshold (they cannot be avoided without moving them, which the planner never does); notes: other
-    findings (e.g. joint limits forcing an IK branch switch bridged by a joint-space move).
+    findings (e.g. joint limits forcing an IK branch switch bridged by a joint-space move); they are not
+    part of :meth:`warn_message` (the planner logs them and warns for large deviations; the CLI prints
+    them); tilt_limits_rad: (lower, upper) of the tilt joint, used by :meth:`hint`.
     """
 
     min_margin_rad: float
@@ -77,6 +79,28 @@ class LockReport:
     max_deviation_rad: float = 0.0
     unavoidable: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    tilt_limits_rad: tuple | None = None
+
+    def hint(self) -> str:
+        """The ways around the lock that apply to this plan and gimbal ("" when not near lock): a
+        waypoint inside the threshold has to move; otherwise "avoid" (unless already applied), a waypoint
+        that keeps |tilt| below 90 deg - threshold, and, when the tilt limits stop at +-90 deg, allowing
+        tilt past 90 deg so the path can go over the top."""
+        if not self.near_lock:
+            return ""
+        keep = 90.0 - math.degrees(self.threshold_rad)
+        opts = []
+        if self.unavoidable:
+            opts.append(f"move waypoint(s) {', '.join(map(str, self.unavoidable))} to |tilt| <= {keep:.1f} deg "
+                        f"(no plan can keep the margin at a waypoint inside it)")
+        if self.policy != "avoid" and not (self.unavoidable and len(self.windows) <= len(self.unavoidable)):
+            opts.append('--on-lock avoid (on_lock = "avoid") replans with a joint-space detour')
+        if not self.avoided:
+            opts.append(f"add a waypoint that keeps |tilt| below {keep:.1f} deg")
+        lim = self.tilt_limits_rad
+        if lim is not None and lim[1] <= math.pi / 2 + 1e-9 and lim[0] >= -math.pi / 2 - 1e-9:
+            opts.append("allow tilt past 90 deg (tilt min_deg/max_deg) so the path can go over the top")
+        return "to avoid: " + "; or ".join(opts) if opts else ""
 
     @property
     def near_lock(self) -> bool:
@@ -100,11 +124,12 @@ class LockReport:
         if self.unavoidable:
             msg += ("; waypoint(s) " + ", ".join(map(str, self.unavoidable)) +
                     " lie inside the threshold themselves and cannot be avoided")
-        for note in self.notes:
-            msg += "; " + note
         if self.avoided:
             msg += (f"; avoid: joint-space detour accepted up to "
                     f"{math.degrees(self.max_deviation_rad):.2f} deg of orientation deviation")
+        hint = self.hint()
+        if hint:
+            msg += "; " + hint
         return msg
 
 

@@ -48,13 +48,13 @@ import numpy as np
 
 from gimbalctl import lock as _lock
 from gimbalctl import rotation as rt
-from gimbalctl.errors import GimbalLockRefused, GimbalLockWarning
-from gimbalctl.kinematics import GimbalKinematics
+from gimbalctl.errors import GimbalLockRefused, GimbalLockWarning, UnreachableError
+from gimbalctl.kinematics import JOINT_NAMES, GimbalKinematics
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Waypoint", "SegmentReport", "Trajectory", "plan", "plan_move", "plan_joint_move", "topp",
-           "TimeParameterisation", "LIMIT_RTOL"]
+           "TimeParameterisation", "LIMIT_RTOL", "BRIDGE_WARN_DEG"]
 
 #: Relative tolerance on the output limit check (velocity and acceleration of every output sample).
 LIMIT_RTOL = 1e-6
@@ -65,6 +65,10 @@ _MIN_INTERVALS = 4                       # per segment / piece between stops
 _DEFAULT_SAMPLE_DT = 0.01
 _BIG = 1e300                             # "no bound" that keeps 0 * bound finite
 _PAIRS = {c: np.triu_indices(c, 1) for c in (2, 4, 6, 8)}
+#: A joint-space bridge (IK branch switch forced by the joint limits, or a segment whose orientation path
+#: leaves the joint limits) that deviates more than this from the requested path is announced with a
+#: UserWarning naming the segment (smaller ones only go into ``Trajectory.lock.notes`` and the log).
+BRIDGE_WARN_DEG = 10.0
 
 
 # --------------------------------------------------------------------------------------------- data types
@@ -658,69 +662,211 @@ def _inside_runs(margin, threshold, wp_nodes):
     return runs, bad
 
 
+def _wp_name(wps, i):
+    """'2' or "2 ('label')": waypoint i for messages."""
+    lab = wps[i].label if i < len(wps) else ""
+    return f"{i} ({lab!r})" if lab else f"{i}"
+
+
+def _seg_name(wps, k):
+    """Segment k + 1 (waypoint k -> k + 1), as Trajectory.segments numbers it, for messages."""
+    return f"segment {k + 1} (waypoint {_wp_name(wps, k)} -> {_wp_name(wps, k + 1)})"
+
+
+def _limits_text(kinematics):
+    return ", ".join(f"{n} [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}]"
+                     for n, lo, hi in zip(JOINT_NAMES, kinematics.lower_rad, kinematics.upper_rad))
+
+
+def _fmt_joints(j):
+    return "(" + ", ".join(f"{n} {math.degrees(float(v)):.1f}" for n, v in zip(JOINT_NAMES, j)) + ") deg"
+
+
+def _check_waypoints(Q, wps, kinematics):
+    """UnreachableError naming the first waypoint (index and label) whose orientation has no IK solution
+    within the joint limits, with the distance of the nearest reachable orientation to THAT waypoint."""
+    ok = np.asarray(kinematics.reachable(Q), dtype=bool).reshape(-1)
+    bad = np.flatnonzero(~ok)
+    if not len(bad):
+        return
+    i = int(bad[0])
+    joints, dist = kinematics.nearest_reachable(Q[i])
+    more = f" (and {len(bad) - 1} more waypoint(s): {[int(b) for b in bad[1:]]})" if len(bad) > 1 else ""
+    msg = (f"waypoint {_wp_name(wps, i)}: orientation q = {np.round(Q[i], 9).tolist()} (w, x, y, z) is "
+           f"unreachable within the joint limits (deg: {_limits_text(kinematics)}); the nearest reachable "
+           f"orientation is {math.degrees(dist):.3f} deg away from it, at joints {_fmt_joints(joints)}{more}")
+    err = UnreachableError(msg)
+    err.distance_rad = float(dist)
+    err.nearest_joints = np.asarray(joints, dtype=float)
+    err.index = i
+    err.waypoint = i
+    raise err
+
+
+def _violated_joints(kinematics, q, ref):
+    """Names of the joints whose limits the orientation q (4,) breaks, for the IK branch nearest ref."""
+    base = np.asarray(GimbalKinematics(lower_rad=(-math.inf,) * 3, upper_rad=(math.inf,) * 3)
+                      .inverse(q, near=ref), dtype=float)
+    best = None
+    for c in (base, GimbalKinematics.other_branch(base, ref)):
+        lo, hi = kinematics.lower_rad, kinematics.upper_rad
+        # a joint is violated when no whole-turn copy of it fits its limits
+        k_lo = np.ceil((lo - c) / (2 * math.pi))
+        k_hi = np.floor((hi - c) / (2 * math.pi))
+        viol = [JOINT_NAMES[j] for j in range(3) if np.isfinite(lo[j]) or np.isfinite(hi[j])
+                if not k_lo[j] <= k_hi[j]]
+        cost = float(np.sum((c - ref) ** 2))
+        if viol and (best is None or (len(viol), cost) < best[0]):
+            best = ((len(viol), cost), viol)
+    return best[1] if best else []
+
+
+def _line_deviation(kinematics, je, jx, ref_quats):
+    """Interior samples (m-1, 3) of the straight joint line je -> jx (<= _MAX_JOINT_STEP apart), their
+    orientations, and the largest angle (rad) from any of them to the nearest of ref_quats (R, 4)."""
+    m = max(_MIN_INTERVALS, int(math.ceil(float(np.abs(jx - je).max()) / _MAX_JOINT_STEP)))
+    lam = np.linspace(0.0, 1.0, m + 1)[1:-1, None]
+    jd = je + lam * (jx - je)
+    qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
+    dev = rt.quat_angle(qd[:, None, :], ref_quats[None, :, :]).min(axis=1)
+    return jd, qd, float(dev.max()) if len(dev) else 0.0
+
+
+def _bridge_note(extra, note, dev_rad):
+    """Record a joint-space bridge: always a note and a log record; a UserWarning past BRIDGE_WARN_DEG."""
+    extra["notes"].append(note)
+    if math.degrees(dev_rad) > BRIDGE_WARN_DEG:
+        log.warning("%s", note)
+        warnings.warn(note, UserWarning, stacklevel=4)
+    else:
+        log.info("%s", note)
+
+
+def _limit_runs(kk, hh, quats0, kinematics):
+    """Segments whose orientation path leaves the joint limits between (reachable) waypoints: runs
+    (a, b, k) of the nodes a..b strictly inside segment k, whose entry a-1 and exit b+1 are the waypoints."""
+    reach = np.asarray(kinematics.reachable(quats0), dtype=bool)
+    if reach.all():
+        return []
+    out = []
+    for k in sorted({int(v) for v in kk[~reach]}):
+        idx = np.flatnonzero(kk == k)
+        a = int(idx[0]) + 1 if (idx[0] == 0 and hh[idx[0]] == 0.0) else int(idx[0])
+        b = int(idx[-1]) - 1
+        first_bad = int(idx[np.argmin(reach[idx])])
+        out.append((a, b, k, first_bad))
+    return out
+
+
+def _fit_turns(path, kk, hh, kinematics, near, extra):
+    """Start turn of a multi-turn joint (pan) chosen so the whole path fits its limits, when it can.
+
+    The IK unwraps pan along the path from ``near``; a sweep of more turns than fit above (or below)
+    the start would hit a pan limit and need a full-turn joint-space unwind mid-path (a 180-degree
+    deviation). When the path's pan span fits the limit range, shift the start by whole turns (the
+    fewest) so it fits: the path then starts a turn away from ``near`` (the controller's pre-move does
+    the unwind, at rest, before the path) and is followed exactly. Returns the (possibly shifted) seed.
+    """
+    lo, hi = float(kinematics.lower_rad[0]), float(kinematics.upper_rad[0])
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo < 2 * math.pi:
+        return near
+    free = GimbalKinematics(lower_rad=(-math.inf, kinematics.lower_rad[1], kinematics.lower_rad[2]),
+                            upper_rad=(math.inf, kinematics.upper_rad[1], kinematics.upper_rad[2]),
+                            weights=kinematics.weights, pole_tol=kinematics.pole_tol)
+    try:
+        pan = np.asarray(free.inverse(path.evaluate(kk, hh), near=near), dtype=float)[:, 0]
+    except UnreachableError:                     # tilt/roll limits: handled (and reported) later
+        return near
+    pmin, pmax = float(pan.min()), float(pan.max())
+    tol = 1e-9
+    if pmin >= lo - tol and pmax <= hi + tol:
+        return near
+    k_lo = math.ceil((lo - tol - pmin) / (2 * math.pi))
+    k_hi = math.floor((hi + tol - pmax) / (2 * math.pi))
+    if k_lo > k_hi:                              # more turns than the limits hold: bridges report it
+        return near
+    k = min(range(k_lo, k_hi + 1), key=abs)
+    shifted = np.array(near, dtype=float)
+    shifted[0] += 2 * math.pi * k
+    note = (f"pan: the path sweeps pan over {math.degrees(pmax - pmin):.1f} deg, which fits the pan limits "
+            f"[{math.degrees(lo):.4g}, {math.degrees(hi):.4g}] deg only {abs(k)} turn(s) "
+            f"{'lower' if k < 0 else 'higher'} than the start: the path starts at pan "
+            f"{math.degrees(pan[0] + 2 * math.pi * k):.1f} deg (the pre-move turns pan by {360 * k:+d} deg "
+            f"first, at rest)")
+    log.info("%s", note)
+    extra["notes"].append(note)
+    return shifted
+
+
 def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
-    """Joint path of the dense samples (kk, hh): IK with refinement, keyhole detours for "avoid", and
-    straight joint-space bridges where the IK has to jump (joint limits forcing a branch switch).
+    """Joint path of the dense samples (kk, hh): IK with refinement, joint-space moves for segments whose
+    orientation path leaves the joint limits, keyhole detours for "avoid", and straight joint-space bridges
+    where the IK has to jump (joint limits forcing a branch switch).
 
     Returns kk, hh (inserted nodes have kk = -1), quats (n,4), joints (n,3), stop (n,) bool.
     """
     quats0 = path.evaluate(kk, hh)
     wp_nodes0 = [0] + [int(i) for i in np.flatnonzero(hh == 1.0)]
-    runs = []
+    what = "slerp" if path.ctrl is None else "smooth path"
+    # (a, b, kind, info): nodes a..b replaced by a joint-space line from node a-1 to node b+1
+    runs = [(a, b, "limit", (k, fb)) for a, b, k, fb in _limit_runs(kk, hh, quats0, kinematics)]
     if on_lock == "avoid":
         margin = _lock.orientation_lock_margin(quats0)
-        runs, bad = _inside_runs(margin, threshold, wp_nodes0)
-        if bad:
-            labels = []
-            for j in bad:
-                k = 0 if j == 0 else int(kk[j]) + 1
-                labels.append(f"{k}" + (f" ({wps[k].label!r})" if wps[k].label else ""))
-            extra["unavoidable"] = labels
-    # pieces of exact path between the detours
+        lock_runs, bad = _inside_runs(margin, threshold, wp_nodes0)
+        taken = [(a, b) for a, b, _, _ in runs]
+        runs += [(a, b, "lock", None) for a, b in lock_runs
+                 if not any(a <= b2 + 1 and a2 - 1 <= b for a2, b2 in taken)]
+    runs.sort()
+    # pieces of exact path between the runs
     bounds = []
     start = 0
-    for a, b in runs:
-        bounds.append((start, a - 1, (a, b)))
-        start = b + 1
+    for run in runs:
+        bounds.append((start, run[0] - 1, run))
+        start = run[1] + 1
     bounds.append((start, len(kk) - 1, None))
     K, H, Qs, J, ST = [], [], [], [], []
     cur = near
     max_dev = 0.0
+    avoided = False
     for p0, p1, run in bounds:
         q_, j_, k_, h_ = _build_joint_path(path, kk[p0:p1 + 1], hh[p0:p1 + 1], kinematics, cur)
         K.append(k_); H.append(h_); Qs.append(q_); J.append(j_); ST.append(np.zeros(len(k_), dtype=bool))
         cur = j_[-1]
         if run is None:
             continue
-        a, b = run
+        a, b, kind, info = run
         je = cur
         xq = quats0[b + 1]
-        cands = [c for c in _branch_candidates(kinematics, xq, je) if _sheet(c[1]) == _sheet(je[1])]
-        if not cands:
-            raise GimbalLockRefused(
-                f"on_lock = 'avoid': no exit solution in the tilt sheet of the keyhole entry (tilt "
-                f"{math.degrees(je[1]):.1f} deg) within the joint limits; cannot avoid the pass")
-        jx = min(cands, key=lambda c: float(np.sum((c - je) ** 2)))
-        m = max(_MIN_INTERVALS, int(math.ceil(float(np.abs(jx - je).max()) / _MAX_JOINT_STEP)))
-        lam = np.linspace(0.0, 1.0, m + 1)[1:-1, None]
-        jd = je + lam * (jx - je)
-        qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
         ref = quats0[a - 1:b + 2]
-        dev = rt.quat_angle(qd[:, None, :], ref[None, :, :]).min(axis=1)
-        max_dev = max(max_dev, float(dev.max()))
-        ST[-1][-1] = True                         # stop at the keyhole entry
+        if kind == "limit":
+            k, fb = info
+            jx = np.asarray(kinematics.inverse(xq, near=je), dtype=float).reshape(3)
+            jd, qd, dev = _line_deviation(kinematics, je, jx, ref)
+            viol = _violated_joints(kinematics, quats0[fb], je)
+            note = (f"{_seg_name(wps, k)}: the {what} leaves the {' and '.join(viol) or 'joint'} limits; "
+                    f"moved in joint space instead, deviating up to {math.degrees(dev):.2f} deg from it")
+            _bridge_note(extra, note, dev)
+        else:
+            cands = [c for c in _branch_candidates(kinematics, xq, je) if _sheet(c[1]) == _sheet(je[1])]
+            if not cands:
+                raise GimbalLockRefused(_no_exit_message(kinematics, wps, kk, a, b, je, xq, threshold))
+            jx = min(cands, key=lambda c: float(np.sum((c - je) ** 2)))
+            jd, qd, dev = _line_deviation(kinematics, je, jx, ref)
+            avoided = True
+        max_dev = max(max_dev, dev)
+        ST[-1][-1] = True                         # stop at the entry
         K.append(np.full(len(jd), -1)); H.append(np.zeros(len(jd))); Qs.append(qd); J.append(jd)
         ST.append(np.zeros(len(jd), dtype=bool))
         cur = jx                                  # the next piece starts at the exit, near jx
     kk, hh = np.concatenate(K), np.concatenate(H)
     quats, joints, stop = np.concatenate(Qs), np.concatenate(J), np.concatenate(ST)
-    # detour exits are the first nodes of the pieces after a run
+    # run exits are the first nodes of the pieces after a run
     if runs:
         ends = np.cumsum([len(x) for x in K])
-        # every detour block is followed by a path piece; mark its first node as a stop
+        # every run block is followed by a path piece; mark its first node as a stop
         for bi in range(1, len(K), 2):
             stop[ends[bi]] = True
-        extra["avoided"] = True
+        extra["avoided"] = avoided
         extra["max_deviation_rad"] = max_dev
     # remaining jumps: the IK had to leave the branch (limits); bridge them with a joint-space line
     if len(joints) > 1:
@@ -729,33 +875,50 @@ def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
         if len(jumps):
             K2, H2, Q2, J2, S2 = [], [], [], [], []
             prev = 0
-            jump_dev = 0.0
             for i in jumps:
                 K2.append(kk[prev:i + 1]); H2.append(hh[prev:i + 1]); Q2.append(quats[prev:i + 1])
                 J2.append(joints[prev:i + 1]); S2.append(stop[prev:i + 1].copy())
                 S2[-1][-1] = True
-                m = max(_MIN_INTERVALS, int(math.ceil(step[i] / _MAX_JOINT_STEP)))
-                lam = np.linspace(0.0, 1.0, m + 1)[1:-1, None]
-                jd = joints[i] + lam * (joints[i + 1] - joints[i])
-                qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
-                ref = quats[i:i + 2]
-                dev = rt.quat_angle(qd[:, None, :], ref[None, :, :]).min(axis=1)
-                jump_dev = max(jump_dev, float(dev.max()))
+                jd, qd, dev = _line_deviation(kinematics, joints[i], joints[i + 1], quats[i:i + 2])
                 K2.append(np.full(len(jd), -1)); H2.append(np.zeros(len(jd))); Q2.append(qd); J2.append(jd)
                 S2.append(np.zeros(len(jd), dtype=bool))
                 prev = i + 1
+                seg = int(kk[i + 1]) if kk[i + 1] >= 0 else int(kk[i])
+                where = _seg_name(wps, seg) if seg >= 0 else "the path"
+                moved = [f"{n} {math.degrees(float(d)):+.1f}" for n, d in
+                         zip(JOINT_NAMES, joints[i + 1] - joints[i]) if abs(d) > 2.0 * _MAX_JOINT_STEP]
+                note = (f"{where}: the joint limits force an IK branch switch ({', '.join(moved)} deg); "
+                        f"bridged by a joint-space move deviating up to {math.degrees(dev):.2f} deg from "
+                        f"the requested path")
+                _bridge_note(extra, note, dev)
+                extra["max_deviation_rad"] = max(extra["max_deviation_rad"], dev)
             K2.append(kk[prev:]); H2.append(hh[prev:]); Q2.append(quats[prev:]); J2.append(joints[prev:])
             s_last = stop[prev:].copy()
             s_last[0] = True
             S2.append(s_last)
             kk, hh = np.concatenate(K2), np.concatenate(H2)
             quats, joints, stop = np.concatenate(Q2), np.concatenate(J2), np.concatenate(S2)
-            note = (f"the joint limits force {len(jumps)} IK branch switch(es) on the requested path: bridged "
-                    f"by joint-space moves deviating up to {math.degrees(jump_dev):.2f} deg from it")
-            log.warning("plan: %s", note)
-            extra["notes"].append(note)
-            extra["max_deviation_rad"] = max(extra["max_deviation_rad"], jump_dev)
     return kk, hh, quats, joints, stop
+
+
+def _no_exit_message(kinematics, wps, kk, a, b, je, xq, threshold):
+    """Why "avoid" cannot detour a keyhole whose exit lies only in the other tilt sheet, and what to do."""
+    seg = int(kk[a])
+    ja = np.asarray(kinematics.inverse(xq, near=je), dtype=float).reshape(3)
+    other = GimbalKinematics.other_branch(ja, je)
+    same = ja if _sheet(ja[1]) == _sheet(je[1]) else other
+    viol = [f"{n} {math.degrees(float(v)):.1f} outside [{math.degrees(lo):.4g}, {math.degrees(hi):.4g}]"
+            for n, v, lo, hi in zip(JOINT_NAMES, same, kinematics.lower_rad, kinematics.upper_rad)
+            if not lo <= v <= hi]
+    keep = 90.0 - math.degrees(threshold)
+    return (f"on_lock = 'avoid': {_seg_name(wps, seg)} crosses tilt = +-90 deg (the pole); keeping "
+            f"lock_warn_deg = {math.degrees(threshold):.3g} deg of margin needs the keyhole exit in the "
+            f"entry's tilt sheet (|tilt| <= {keep:.1f} deg), i.e. joints {_fmt_joints(same)}, but "
+            f"{'; '.join(viol) or 'that solution is outside the joint limits'} (limits deg: "
+            f"{_limits_text(kinematics)}). Without it every joint path to the exit passes tilt = 90 deg. "
+            f"To plan it: widen those joint limits; or add waypoints that go around the pole at |tilt| <= "
+            f"{keep:.1f} deg; or use on_lock = 'warn' (--on-lock warn), which follows the exact path over "
+            f"the top through tilt = 90 deg")
 
 
 def _scaled_tp(tp, seg_slices, factors):
@@ -880,12 +1043,17 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
         if np.dot(Q[i - 1], Q[i]) < 0:
             Q[i] = -Q[i]
     near = np.zeros(3) if start_joints is None else np.asarray(start_joints, dtype=float).reshape(3)
+    _check_waypoints(Q, wps, kinematics)
 
     M = len(Q)
     path = _Path(Q, interpolation)
     moving = path.angles > 1e-9
     kk, hh, _ = _initial_samples(path, moving)
     extra = dict(avoided=False, max_deviation_rad=0.0, unavoidable=[], notes=[])
+    wp_margin = _lock.orientation_lock_margin(Q)
+    extra["unavoidable"] = [_wp_name(wps, i) for i in np.flatnonzero(wp_margin < lock_warn_rad)]
+    if len(kk):
+        near = _fit_turns(path, kk, hh, kinematics, near, extra)
     if len(kk) == 0:                             # no motion at all: a hold
         kk, hh = np.zeros(1, dtype=int), np.zeros(1)
         quats = Q[:1].copy()
@@ -1072,8 +1240,9 @@ def _finish_lock(traj, kinematics, threshold, on_lock, extra, dense):
     rep.max_deviation_rad = extra["max_deviation_rad"]
     rep.unavoidable = extra["unavoidable"]
     rep.notes = list(extra.get("notes", []))
+    rep.tilt_limits_rad = (float(kinematics.lower_rad[1]), float(kinematics.upper_rad[1]))
     traj.lock = rep
-    if rep.near_lock or rep.notes:
+    if rep.near_lock:
         msg = rep.warn_message()
         if on_lock == "error":
             log.error("%s", msg)

@@ -587,3 +587,23 @@ def test_other_branch_is_the_same_rotation_nearest_the_reference():
     np.testing.assert_allclose(kin.other_branch(kin.other_branch(joints)) - joints,
                                np.broadcast_to([2 * np.pi, 0, 2 * np.pi], joints.shape),
                                atol=1e-14)
+
+
+def test_reachable_agrees_with_inverse():
+    """reachable(q) is True exactly where a lone inverse(q) finds a solution within the limits."""
+    kin = GimbalKinematics(lower_rad=np.radians([-720.0, -120.0, -170.0]),
+                           upper_rad=np.radians([720.0, 120.0, 170.0]))
+    rng = np.random.default_rng(5)
+    q = rng.normal(size=(3000, 4))
+    got = kin.reachable(q)
+    want = np.ones(len(q), dtype=bool)
+    for i, qi in enumerate(q):
+        try:
+            kin.inverse(qi)
+        except UnreachableError:
+            want[i] = False
+    assert np.array_equal(got, want)
+    assert 0.01 < 1 - want.mean() < 0.5                     # both answers occur (about 5 % unreachable)
+    assert kin.reachable(q.reshape(3, 1000, 4)).shape == (3, 1000)
+    with pytest.raises(ValueError):
+        kin.reachable([0.0, 0.0, 0.0, 0.0])

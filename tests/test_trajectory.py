@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gimbalctl.errors import GimbalLockWarning
+from gimbalctl.errors import GimbalLockWarning, UnreachableError
 from gimbalctl.kinematics import GimbalKinematics
 from gimbalctl.trajectory import (SegmentReport, Trajectory, Waypoint, plan, plan_joint_move, plan_move,
                                   topp)
@@ -371,3 +371,93 @@ def test_property_requested_durations_honoured_or_stretched(points, durations, i
         else:
             assert seg.planned_s == pytest.approx(seg.requested_s, abs=1e-3)
     assert np.diff(tr.waypoint_times) == pytest.approx([s.planned_s for s in tr.segments], abs=1e-9)
+
+
+# ------------------------------------------------------------- paths that leave the joint limits (M1)
+# The default gimbal (config/gimbal.toml): pan +-720 deg (extended position), tilt +-120, roll +-170.
+KIN_DEFAULT = GimbalKinematics(lower_rad=np.radians([-720.0, -120.0, -170.0]),
+                               upper_rad=np.radians([720.0, 120.0, 170.0]))
+
+
+@pytest.mark.parametrize("a, b, joint, dev_deg", [
+    # the short arc roll -60 -> 170 is -130 deg through roll 180 (outside +-170), its other branch has
+    # tilt 180: unreachable in between. The joint move roll -60 -> 170 passes roll 55, whose nearest
+    # point on the short arc (roll 170 .. 300) is 115 deg away.
+    ((0, 0, -60), (0, 0, 170), "roll", 115.0),
+    # tilt -100 -> 100: the short arc passes tilt 180; the joint move passes tilt 0, 100 deg from the
+    # nearest point of the arc (tilt 100 .. 260 about y); roll -100 -> 100 likewise about x.
+    ((0, -100, 0), (0, 100, 0), "tilt", 100.0),
+    ((0, 0, -100), (0, 0, 100), "roll", 100.0),
+])
+def test_path_leaving_the_joint_limits_moves_in_joint_space(a, b, joint, dev_deg):
+    wps = [Waypoint(E(*a), label="a"), Waypoint(E(*b), label="b")]
+    with pytest.warns(UserWarning, match=rf"segment 1 \(waypoint 0 \('a'\) -> 1 \('b'\)\): the slerp leaves "
+                                         rf"the {joint} limits; moved in joint space instead, deviating up "
+                                         rf"to \d+\.\d\d deg") as rec:
+        tr = quiet_plan(wps, KIN_DEFAULT, V, A, start_joints=np.radians(a))
+    assert np.allclose(tr.joints[0], np.radians(a), atol=1e-12)
+    assert np.allclose(tr.joints[-1], np.radians(b), atol=1e-9)
+    assert np.all(KIN_DEFAULT.within_limits(tr.joints))
+    assert_within_limits(tr, V, A)
+    assert_at_rest_at_ends(tr)
+    (note,) = tr.lock.notes
+    assert note in [str(r.message) for r in rec]
+    assert math.degrees(tr.lock.max_deviation_rad) == pytest.approx(dev_deg, abs=1.0)
+    # the joint-space move is the straight line a -> b, whose time-optimal duration is the trapezoid
+    d = math.radians(abs(np.subtract(b, a)).max())
+    assert tr.duration == pytest.approx(trapezoid_time(d, V[0], A[0]), rel=2e-3)
+
+
+def test_unreachable_waypoint_is_named_with_its_own_distance():
+    # roll 0 -> 180 (goto --euler 0,0,180): the target is 10 deg beyond the roll limit; the short arc's
+    # samples near roll 172 are 2 deg away, which is not the target's distance
+    wps = [Waypoint(E(0, 0, 0), label="home"), Waypoint(E(0, 0, 30)), Waypoint(E(0, 0, 180), label="over")]
+    with pytest.raises(UnreachableError, match=r"waypoint 2 \('over'\): .*unreachable.*the nearest reachable "
+                                               r"orientation is 10\.000 deg away") as info:
+        plan(wps, KIN_DEFAULT, V, A)
+    assert info.value.index == 2 and math.degrees(info.value.distance_rad) == pytest.approx(10.0, abs=1e-6)
+    with pytest.raises(UnreachableError, match=r"waypoint 1 \('target'\).*10\.000 deg away"):
+        plan_move(np.zeros(3), E(0, 0, 180), KIN_DEFAULT, V, A)
+
+
+# ---------------------------------------------------------------- multi-turn sweeps and pan limits (M2)
+SWEEP_DEG = (0, 120, 240, 0, 120, 240, 0, 90, 180, 270, 0)     # pan 0 -> 1080 deg, unwrapped
+
+
+@pytest.mark.parametrize("interpolation", ["slerp", "smooth"])
+def test_multi_turn_sweep_that_fits_the_pan_range_is_not_bridged(interpolation):
+    # 1080 deg of pan fits the 1440-deg range [-720, 720] but not [0, 720] above the start: the plan
+    # starts one turn down (the pre-move unwinds at rest) and follows the requested path exactly,
+    # instead of a full-turn joint-space unwind (180 deg off the path) at the pan limit mid-sweep
+    wps = [Waypoint(E(p, 0, 0)) for p in SWEEP_DEG]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)          # no bridge warning
+        tr = plan(wps, KIN_DEFAULT, V, A, start_joints=np.zeros(3), interpolation=interpolation)
+    pan = np.degrees(tr.joints[:, 0])
+    assert pan[0] == pytest.approx(-360.0, abs=1e-9) and pan[-1] == pytest.approx(720.0, abs=1e-9)
+    assert np.all(np.diff(pan) >= -1e-9)                     # one monotonic sweep: no unwind
+    assert tr.lock.max_deviation_rad == 0.0
+    (note,) = tr.lock.notes
+    assert "starts at pan -360.0 deg" in note and "-360 deg" in note
+    for w, t in zip(wps, tr.waypoint_times):
+        q = KIN.forward(tr.sample(t))
+        assert abs(abs(float(np.dot(q, w.quat))) - 1) < 1e-5
+
+
+def test_sweep_beyond_the_pan_range_warns_loudly_naming_the_segment(monkeypatch):
+    kin = GimbalKinematics(lower_rad=np.radians([-200.0, -120.0, -170.0]),
+                           upper_rad=np.radians([200.0, 120.0, 170.0]))
+    wps = [Waypoint(E(p, 0, 0)) for p in (0, 120, 240, 0)]      # 360 deg of pan in a 400-deg range from 0
+    with pytest.warns(UserWarning, match=r"segment 2 \(waypoint 1 -> 2\): the joint limits force an IK branch "
+                                         r"switch \(pan -360\.0 deg\); bridged by a joint-space move "
+                                         r"deviating up to 180\.00 deg"):
+        tr = quiet_plan(wps, kin, V, A, start_joints=np.zeros(3))
+    assert np.all(kin.within_limits(tr.joints))
+    assert math.degrees(tr.lock.max_deviation_rad) == pytest.approx(180.0, abs=1e-6)
+    # the threshold is the module constant: above it, the bridge is only a note
+    import gimbalctl.trajectory as T
+    monkeypatch.setattr(T, "BRIDGE_WARN_DEG", 181.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        tr = quiet_plan(wps, kin, V, A, start_joints=np.zeros(3))
+    assert any("branch switch" in n for n in tr.lock.notes)
