@@ -92,14 +92,16 @@ class LockReport:
         opts = []
         if self.unavoidable:
             opts.append(f"move waypoint(s) {', '.join(map(str, self.unavoidable))} to |tilt| <= {keep:.1f} deg "
-                        f"(no plan can keep the margin at a waypoint inside it)")
-        if self.policy != "avoid" and not (self.unavoidable and len(self.windows) <= len(self.unavoidable)):
-            opts.append('--on-lock avoid (on_lock = "avoid") replans with a joint-space detour')
-        if not self.avoided:
-            opts.append(f"add a waypoint that keeps |tilt| below {keep:.1f} deg")
-        lim = self.tilt_limits_rad
-        if lim is not None and lim[1] <= math.pi / 2 + 1e-9 and lim[0] >= -math.pi / 2 - 1e-9:
-            opts.append("allow tilt past 90 deg (tilt min_deg/max_deg) so the path can go over the top")
+                        f"(no plan keeps the margin at a waypoint inside it)")
+        # windows away from those waypoints (at most one window per waypoint inside the threshold)
+        if len(self.windows) > len(self.unavoidable) or not self.windows:
+            if self.policy != "avoid":
+                opts.append('--on-lock avoid (on_lock = "avoid") replans with a joint-space detour')
+            if not self.avoided:
+                opts.append(f"add a waypoint that keeps |tilt| below {keep:.1f} deg")
+            lim = self.tilt_limits_rad
+            if lim is not None and lim[1] <= math.pi / 2 + 1e-9 and lim[0] >= -math.pi / 2 - 1e-9:
+                opts.append("allow tilt past 90 deg (tilt min_deg / max_deg) so the path can go over the top")
         return "to avoid: " + "; or ".join(opts) if opts else ""
 
     @property

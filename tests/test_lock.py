@@ -182,3 +182,58 @@ def test_property_avoid_keeps_margin_and_limits(g, rho, theta0, theta1, smooth):
     assert np.all(np.abs(tr.joint_velocities) <= V * (1 + 1e-5))
     assert np.all(np.abs(tr.joint_accelerations) <= A * (1 + 1e-5))
     reached(tr, wps)
+
+
+# ------------------------------------------------------------------ a path straight through the pole (M3)
+def _tilt_sweep(roll_limit_deg):
+    kin = GimbalKinematics(lower_rad=np.radians([-720.0, -120.0, -roll_limit_deg]),
+                           upper_rad=np.radians([720.0, 120.0, roll_limit_deg]))
+    wps = [Waypoint(chain_quat_from_euler_rad(0.0, math.radians(70.0), 0.0), label="up"),
+           Waypoint(chain_quat_from_euler_rad(0.0, math.radians(110.0), 0.0), label="over")]
+    return kin, wps
+
+
+def test_avoid_through_the_pole_uses_the_exit_branch_in_the_entry_sheet():
+    # roll +-180: the exit orientation's other branch (pan + 180, 180 - tilt, roll + 180) fits, so the
+    # detour stays at |tilt| <= 90 - threshold and ends at (180, 70, 180) = the target orientation
+    kin, wps = _tilt_sweep(180.0)
+    tr = plan(wps, kin, V, A, start_joints=np.radians([0.0, 70.0, 0.0]), on_lock="avoid", lock_warn_rad=THRESH)
+    assert tr.lock.avoided
+    assert np.degrees(kin.lock_margin(tr.joints)).min() >= 15.0 - 1e-9
+    assert np.all(kin.within_limits(tr.joints))
+    reached(tr, wps)
+
+
+def test_avoid_through_the_pole_says_why_not_and_what_to_do():
+    # the default roll limits +-170 forbid that branch (roll 180), and the target (tilt 110) has no
+    # solution at |tilt| < 90: every joint path to it passes tilt = 90 deg, so "avoid" must refuse, saying so
+    kin, wps = _tilt_sweep(170.0)
+    with pytest.raises(GimbalLockRefused, match=r"segment 1 \(waypoint 0 \('up'\) -> 1 \('over'\)\) crosses tilt = "
+                                                r"\+-90 deg.*entry's tilt sheet \(\|tilt\| <= 75\.0 deg\).*roll 180\.0 "
+                                                r"outside \[-170, 170\].*widen those joint limits.*on_lock = 'warn'"):
+        plan(wps, kin, V, A, start_joints=np.radians([0.0, 70.0, 0.0]), on_lock="avoid", lock_warn_rad=THRESH)
+    # and "warn" plans the exact path over the top (pan and roll still)
+    with pytest.warns(GimbalLockWarning):
+        tr = plan(wps, kin, V, A, start_joints=np.radians([0.0, 70.0, 0.0]), lock_warn_rad=THRESH)
+    assert np.allclose(tr.joints[:, [0, 2]], 0.0, atol=1e-9)
+    assert np.degrees(tr.joints[-1, 1]) == pytest.approx(110.0, abs=1e-9)
+
+
+# ------------------------------------------------------------------------------ the warning's hint (UX)
+def test_lock_warning_ends_with_the_ways_around_it_that_apply():
+    with pytest.warns(GimbalLockWarning) as rec:
+        plan(pole_pass(1.0), KIN, V, A, lock_warn_rad=THRESH)
+    msg = str(rec[0].message)
+    assert "\n" not in msg
+    assert msg.endswith('; to avoid: --on-lock avoid (on_lock = "avoid") replans with a joint-space detour; '
+                        'or add a waypoint that keeps |tilt| below 75.0 deg')     # tilt +-180: no "over the top"
+    # tilt limited to +-90 deg: going over the top is an option to offer
+    kin90 = GimbalKinematics(lower_rad=(-math.inf, -math.pi / 2, -math.pi), upper_rad=(math.inf, math.pi / 2, math.pi))
+    with pytest.warns(GimbalLockWarning, match=r"; or allow tilt past 90 deg \(tilt min_deg / max_deg\) so the "
+                                               r"path can go over the top$"):
+        plan(pole_pass(1.0), kin90, V, A, lock_warn_rad=THRESH)
+    # a target inside the threshold: only moving it helps
+    with pytest.warns(GimbalLockWarning) as rec:
+        plan_move(KIN.inverse(pass_quat(1, 60.0)), pass_quat(1, 89.0), KIN, V, A, lock_warn_rad=THRESH)
+    assert str(rec[0].message).endswith("to avoid: move waypoint(s) 1 ('target') to |tilt| <= 75.0 deg (no plan "
+                                        "keeps the margin at a waypoint inside it)")
