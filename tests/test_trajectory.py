@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gimbalctl.errors import GimbalLockWarning, UnreachableError
+from gimbalctl import rotation as rt
 from gimbalctl.kinematics import GimbalKinematics
 from gimbalctl.trajectory import (SegmentReport, Trajectory, Waypoint, plan, plan_joint_move, plan_move,
                                   topp)
@@ -154,8 +155,65 @@ def test_slerp_path_is_followed_exactly():
     q0, q1 = E(-60, 30, 10), E(100, 70, -20)           # the gimbal-math.md section 10.3 example
     tr = plan([Waypoint(q0), Waypoint(q1)], KIN, [3.0, 3.0, 3.0], [10.0, 10.0, 10.0])
     assert arc_distance_rad(tr.quats, q0, q1).max() < math.radians(0.01)
-    # TOPP-RA gives 1.466 s on this path and these limits (gimbal-math.md 10.3)
-    assert tr.duration == pytest.approx(1.466, abs=0.03)
+    # The time-optimal duration of this path under these limits, computed independently by
+    # reference_time_optimal_duration (dense exact IK, finite-difference dq/ds and d2q/ds2, phase-plane
+    # integration): 1.4635 s (2001 / 5001 / 20001 points: 1.46331 / 1.46345 / 1.46353 s, converging from
+    # below). TOPP-RA reports 1.466 s (gimbal-math.md 10.3). Our plan must be feasible (checked on every
+    # output sample elsewhere), so it cannot beat the optimum beyond the reference's discretisation
+    # error, and it must be within 0.5 % of it.
+    ref = reference_time_optimal_duration(q0, q1, KIN, [3.0, 3.0, 3.0], [10.0, 10.0, 10.0], n=5001)
+    assert ref == pytest.approx(1.4635, abs=1e-3)            # guards the reference itself
+    assert ref * (1 - 2e-4) <= tr.duration <= ref * 1.005
+    assert_within_limits(tr, np.full(3, 3.0), np.full(3, 10.0))
+
+
+def reference_time_optimal_duration(q0, q1, kin, vmax, amax, n):
+    """Time-optimal duration of the slerp q0 -> q1 (w, x, y, z) under per-joint |qdot| <= vmax and
+    |qddot| <= amax, by the classic numerical integration in the (s, x = sdot^2) phase plane (Bobrow /
+    Shin-McKay), independent of the planner: n exact IK samples in s, dq/ds and d2q/ds2 by second-order
+    finite differences, the maximum velocity curve (velocity limits, and the largest x for which some
+    sddot satisfies every |q' sddot + q'' x| <= amax, by bisection), then a forward pass at the largest
+    admissible sddot and a backward pass at the smallest, clamped to the curve; T = sum 2 ds / (sqrt x_i +
+    sqrt x_i+1). Pure Python floats: about 0.1 s for n = 5001."""
+    s = np.linspace(0.0, 1.0, n)
+    q = np.asarray(kin.inverse(rt.slerp(q0, q1, s)), dtype=float)
+    d1 = np.gradient(q, s, axis=0, edge_order=2).tolist()
+    d2 = np.gradient(np.asarray(d1), s, axis=0, edge_order=2).tolist()
+    V, Am = [float(v) for v in vmax], [float(a) for a in amax]
+
+    def u_bounds(i, x):
+        lo, hi = -math.inf, math.inf
+        for j in range(3):
+            a, b = d1[i][j], d2[i][j] * x
+            if abs(a) < 1e-12:
+                if abs(b) > Am[j]:
+                    return 1.0, -1.0
+                continue
+            lj, hj = sorted(((-Am[j] - b) / a, (Am[j] - b) / a))
+            lo, hi = max(lo, lj), min(hi, hj)
+        return lo, hi
+
+    mvc = []
+    for i in range(n):
+        hi_x = min([1e6] + [(V[j] / abs(d1[i][j])) ** 2 for j in range(3) if d1[i][j] != 0.0])
+        lo_x = 0.0
+        lo_u, hi_u = u_bounds(i, hi_x)
+        if lo_u > hi_u:
+            for _ in range(50):
+                mid = 0.5 * (lo_x + hi_x)
+                lo_u, hi_u = u_bounds(i, mid)
+                lo_x, hi_x = (mid, hi_x) if lo_u <= hi_u else (lo_x, mid)
+            hi_x = lo_x
+        mvc.append(hi_x)
+    ds = 1.0 / (n - 1)
+    fw = [0.0] * n
+    for i in range(n - 1):
+        fw[i + 1] = min(mvc[i + 1], max(fw[i] + 2 * ds * u_bounds(i, fw[i])[1], 0.0))
+    bw = [0.0] * n
+    for i in range(n - 1, 0, -1):
+        bw[i - 1] = min(mvc[i - 1], max(bw[i] - 2 * ds * u_bounds(i, bw[i])[0], 0.0))
+    r = [math.sqrt(min(a, b)) for a, b in zip(fw, bw)]
+    return sum(2 * ds / (r[i] + r[i + 1]) for i in range(n - 1))
 
 
 def test_smooth_does_not_stop_at_interior_waypoints_and_slerp_does():
