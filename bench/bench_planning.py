@@ -186,7 +186,12 @@ def main(argv=None):
             return out
         return wrapper
 
-    for interp in ("slerp", "smooth"):
+    # the default gimbal's limits (config/gimbal.toml: pan +-720 extended, tilt +-120, roll +-170): the
+    # limit checks (reachability, the pan start turn that fits the sweep) run too
+    kin_default = GimbalKinematics(lower_rad=np.radians([-720.0, -120.0, -170.0]),
+                                   upper_rad=np.radians([720.0, 120.0, 170.0]))
+    for interp, kin_cfg, what in (("slerp", kin_cfg, "slerp"), ("smooth", kin_cfg, "smooth"),
+                                  ("slerp", kin_default, "slerp, default gimbal limits")):
         runs = []
         stage_runs = []
         for _ in range(args.repeat):
@@ -207,7 +212,7 @@ def main(argv=None):
         nodes = None
         rv, ra = tr.limit_ratios()
         st = {k: statistics.median(d.get(k, 0.0) for d in stage_runs) * 1e3 for k in orig}
-        print(f"60 s trajectory ({interp}, 31 waypoints, 2 s each): duration {tr.duration:.2f} s, "
+        print(f"60 s trajectory ({what}, 31 waypoints, 2 s each): duration {tr.duration:.2f} s, "
               f"{len(tr.times)} output samples at 100 Hz, {tr.path_nodes} path nodes; plan() median {med * 1e3:.1f} ms "
               f"(min {min(runs) * 1e3:.1f} ms; target < 50 ms: {'MET' if med < 0.05 else 'NOT MET'}); "
               f"stages: IK+path {st['_joint_path']:.1f} ms, TOPP (all runs) {st['topp']:.1f} ms, "

@@ -15,7 +15,13 @@ Pipeline of :func:`plan`:
    interval midpoint by more than 1e-5 rad, are subdivided and re-solved, so q(s) is dense where it
    moves fast and accurate everywhere. Pieces meet with a stop where the joint path has a corner.
    Where the IK must jump (joint limits force a branch switch) the jump is bridged by a straight
-   joint-space move, reported in ``lock.notes`` with the orientation deviation it costs.
+   joint-space move, reported in ``lock.notes`` with the segment and the orientation deviation it
+   costs (a UserWarning too past ``BRIDGE_WARN_DEG``). Every waypoint must be reachable (else
+   UnreachableError naming the waypoint and its distance to the nearest reachable orientation); a
+   segment whose orientation path leaves the joint limits between them (e.g. the short arc through
+   roll 180 deg with roll limits +-170) is moved in joint space from waypoint to waypoint instead,
+   reported the same way. A multi-turn pan sweep that fits the pan limits only from another start turn
+   starts there (the controller's pre-move unwinds, at rest), so it is not bridged mid-path.
 3. **Lock policy** (gimbalctl.lock): "avoid" replaces every stretch of path inside ``lock_warn_rad`` by a
    straight joint-space line from the keyhole entry to an exit solution in the same tilt sheet (so
    |tilt| stays <= 90 deg - threshold), and reports the largest orientation deviation it accepted.
@@ -721,15 +727,35 @@ def _violated_joints(kinematics, q, ref):
     return best[1] if best else []
 
 
+_DEV_SUB = 8                              # deviation: line and reference path refined 8x (<= 0.25 deg)
+
+
 def _line_deviation(kinematics, je, jx, ref_quats):
     """Interior samples (m-1, 3) of the straight joint line je -> jx (<= _MAX_JOINT_STEP apart), their
-    orientations, and the largest angle (rad) from any of them to the nearest of ref_quats (R, 4)."""
+    orientations, and the largest orientation deviation (rad) of the line from the requested path
+    through ref_quats (R, 4): the largest, over the line refined to <= 0.25 deg joint steps, of the
+    angle to the nearest point of the path (its samples refined _DEV_SUB times by normalised lerp,
+    which stays on the great arc between two samples), so it is accurate to ~0.1 deg."""
     m = max(_MIN_INTERVALS, int(math.ceil(float(np.abs(jx - je).max()) / _MAX_JOINT_STEP)))
     lam = np.linspace(0.0, 1.0, m + 1)[1:-1, None]
     jd = je + lam * (jx - je)
     qd = np.asarray(kinematics.forward(jd), dtype=float).reshape(-1, 4)
-    dev = rt.quat_angle(qd[:, None, :], ref_quats[None, :, :]).min(axis=1)
-    return jd, qd, float(dev.max()) if len(dev) else 0.0
+    if not len(jd):
+        return jd, qd, 0.0
+    fine = np.linspace(0.0, 1.0, _DEV_SUB * m + 1)[1:-1, None]
+    qf = np.asarray(kinematics.forward(je + fine * (jx - je)), dtype=float).reshape(-1, 4)
+    r0, r1 = ref_quats[:-1], ref_quats[1:]
+    r1 = np.where(np.sum(r0 * r1, axis=1, keepdims=True) < 0, -r1, r1)
+    t = np.linspace(0.0, 1.0, _DEV_SUB + 1)[:-1, None, None]
+    ref = (r0[None] * (1 - t) + r1[None] * t).reshape(-1, 4)
+    ref = np.vstack([ref, ref_quats[-1:]])
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    # |<q, r>| largest = angle smallest (in chunks: the product can be large)
+    best = np.empty(len(qf))
+    for c in range(0, len(qf), 512):
+        best[c:c + 512] = np.abs(qf[c:c + 512] @ ref.T).max(axis=1)
+    dev = 2.0 * np.arccos(np.clip(best, -1.0, 1.0))
+    return jd, qd, float(dev.max())
 
 
 def _bridge_note(extra, note, dev_rad):

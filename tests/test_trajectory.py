@@ -460,7 +460,7 @@ def test_path_leaving_the_joint_limits_moves_in_joint_space(a, b, joint, dev_deg
     assert_at_rest_at_ends(tr)
     (note,) = tr.lock.notes
     assert note in [str(r.message) for r in rec]
-    assert math.degrees(tr.lock.max_deviation_rad) == pytest.approx(dev_deg, abs=1.0)
+    assert math.degrees(tr.lock.max_deviation_rad) == pytest.approx(dev_deg, abs=0.2)
     # the joint-space move is the straight line a -> b, whose time-optimal duration is the trapezoid
     d = math.radians(abs(np.subtract(b, a)).max())
     assert tr.duration == pytest.approx(trapezoid_time(d, V[0], A[0]), rel=2e-3)
