@@ -581,7 +581,10 @@ def _plan_notes(traj) -> None:
         _err(f"on_lock = avoid: detour planned around gimbal lock, largest deviation from the "
              f"requested path {_fmt_deg(getattr(lock, 'max_deviation_rad', 0.0))} deg")
     for note in getattr(lock, "notes", []) or []:
-        _err(f"note: {_norm_text(note)}")
+        text = _norm_text(note)
+        if text in _RECENT:        # a large joint-space bridge: already shown as a warning line
+            continue
+        _err(f"note: {text}")
 
 
 def _plan_spec(spec, config, *, on_lock: str, start_joints=None):

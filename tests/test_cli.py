@@ -962,3 +962,15 @@ def test_goto_from_a_servo_one_tick_past_its_limit(monkeypatch, capsys):
 
     monkeypatch.setattr(Gimbal, "connect", classmethod(connect))
     assert cli.main(["--port", VPORT, "goto", "--euler", "0,0,0"]) == 0, capsys.readouterr().err
+
+
+def test_play_large_joint_space_bridge_is_one_warning_line(tmp_path):
+    # roll -60 -> 170 on the default gimbal (roll +-170): the short arc leaves the roll limits, the planner
+    # moves in joint space and warns (115 deg off the arc); the CLI shows it once, not again as a note
+    f = tmp_path / "rollwrap.toml"
+    f.write_text('[trajectory]\nname = "rollwrap"\n[[waypoint]]\nlabel = "a"\neuler_deg = [0, 0, -60]\n'
+                 '[[waypoint]]\nlabel = "b"\neuler_deg = [0, 0, 170]\n')
+    r = run_cli("--port", VPORT, "play", str(f))
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if "the slerp leaves the roll limits" in ln]
+    assert len(lines) == 1 and lines[0].startswith("warning: segment 1 (waypoint 0 ('a') -> 1 ('b'))"), r.stderr
