@@ -579,6 +579,18 @@ def _check_limits(max_velocity, max_accel):
     return V, A
 
 
+def _solve_tagged(kinematics, quats, near, kk):
+    """IK of a run of path samples; an UnreachableError gets ``segment`` = the segment of the sample that
+    has no solution (a refined sample can graze a limit that the coarse reachability check missed)."""
+    try:
+        return np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
+    except UnreachableError as err:
+        index = getattr(err, "index", None)
+        if index is not None and 0 <= index < len(kk) and kk[index] >= 0:
+            err.segment = int(kk[index])
+        raise
+
+
 def _build_joint_path(path, kk, hh, kinematics, near):
     """Evaluate, solve IK as a path, and refine until the joint path is accurate.
 
@@ -590,7 +602,7 @@ def _build_joint_path(path, kk, hh, kinematics, near):
     """
     for _ in range(8):
         quats = path.evaluate(kk, hh)
-        joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
+        joints = _solve_tagged(kinematics, quats, near, kk)
         if len(joints) < 2:
             return quats, joints, kk, hh
         h_prev = np.where(kk[:-1] == kk[1:], hh[:-1], 0.0)
@@ -607,7 +619,7 @@ def _build_joint_path(path, kk, hh, kinematics, near):
             h2 = np.empty(2 * len(kk) - 1)
             k2[0::2], h2[0::2] = kk, hh
             k2[1::2], h2[1::2] = kk[1:], hm
-            j2 = np.asarray(kinematics.inverse(path.evaluate(k2, h2), near=near), dtype=float).reshape(-1, 3)
+            j2 = _solve_tagged(kinematics, path.evaluate(k2, h2), near, k2)
             _, m0, m1 = _parameter_and_tangents(path, kk, hh, quats, joints)
             herm = 0.5 * (joints[:-1] + joints[1:]) + gap[:, None] * (m0 - m1) / 8.0
             err = np.abs(herm - j2[1::2]).max(axis=1)
@@ -625,7 +637,7 @@ def _build_joint_path(path, kk, hh, kinematics, near):
         hh = np.where(reps[grp] > 1, start[grp] + (hh[grp] - start[grp]) * frac, hh[grp])
         kk = kk[grp]
     quats = path.evaluate(kk, hh)
-    joints = np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
+    joints = _solve_tagged(kinematics, quats, near, kk)
     log.debug("joint path refinement stopped after 8 rounds")
     return quats, joints, kk, hh
 
@@ -768,18 +780,18 @@ def _bridge_note(extra, note, dev_rad):
         log.info("%s", note)
 
 
-def _limit_runs(kk, hh, quats0, kinematics):
+def _limit_runs(kk, hh, quats0, kinematics, forced=()):
     """Segments whose orientation path leaves the joint limits between (reachable) waypoints: runs
-    (a, b, k) of the nodes a..b strictly inside segment k, whose entry a-1 and exit b+1 are the waypoints."""
+    (a, b, k) of the nodes a..b strictly inside segment k, whose entry a-1 and exit b+1 are the waypoints.
+    ``forced``: segments known to leave the limits between these samples (found during refinement)."""
     reach = np.asarray(kinematics.reachable(quats0), dtype=bool)
-    if reach.all():
-        return []
+    segments = {int(v) for v in kk[~reach]} | {int(k) for k in forced}
     out = []
-    for k in sorted({int(v) for v in kk[~reach]}):
+    for k in sorted(segments):
         idx = np.flatnonzero(kk == k)
         a = int(idx[0]) + 1 if (idx[0] == 0 and hh[idx[0]] == 0.0) else int(idx[0])
         b = int(idx[-1]) - 1
-        first_bad = int(idx[np.argmin(reach[idx])])
+        first_bad = int(idx[np.argmin(reach[idx])]) if not reach[idx].all() else int(idx[len(idx) // 2])
         out.append((a, b, k, first_bad))
     return out
 
@@ -825,6 +837,22 @@ def _fit_turns(path, kk, hh, kinematics, near, extra):
 
 
 def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
+    """:func:`_joint_path_once`, retried with a segment moved to joint space when a refined sample of its
+    orientation path turns out to leave the joint limits (grazing a limit between coarse samples)."""
+    forced: set[int] = set()
+    n_notes = len(extra["notes"])
+    while True:
+        try:
+            return _joint_path_once(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra, forced)
+        except UnreachableError as err:
+            k = getattr(err, "segment", None)
+            if k is None or k in forced:
+                raise
+            forced.add(k)
+            del extra["notes"][n_notes:]          # the retry notes its bridges again
+
+
+def _joint_path_once(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra, forced):
     """Joint path of the dense samples (kk, hh): IK with refinement, joint-space moves for segments whose
     orientation path leaves the joint limits, keyhole detours for "avoid", and straight joint-space bridges
     where the IK has to jump (joint limits forcing a branch switch).
@@ -835,7 +863,7 @@ def _joint_path(path, kk, hh, kinematics, near, wps, on_lock, threshold, extra):
     wp_nodes0 = [0] + [int(i) for i in np.flatnonzero(hh == 1.0)]
     what = "slerp" if path.ctrl is None else "smooth path"
     # (a, b, kind, info): nodes a..b replaced by a joint-space line from node a-1 to node b+1
-    runs = [(a, b, "limit", (k, fb)) for a, b, k, fb in _limit_runs(kk, hh, quats0, kinematics)]
+    runs = [(a, b, "limit", (k, fb)) for a, b, k, fb in _limit_runs(kk, hh, quats0, kinematics, forced)]
     if on_lock == "avoid":
         margin = _lock.orientation_lock_margin(quats0)
         lock_runs, bad = _inside_runs(margin, threshold, wp_nodes0)

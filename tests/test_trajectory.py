@@ -466,6 +466,18 @@ def test_path_leaving_the_joint_limits_moves_in_joint_space(a, b, joint, dev_deg
     assert tr.duration == pytest.approx(trapezoid_time(d, V[0], A[0]), rel=2e-3)
 
 
+def test_path_grazing_a_limit_between_coarse_samples_moves_in_joint_space():
+    """Found by the soak test: a slerp whose coarse samples are all reachable but whose refined samples
+    graze the tilt limit (0.003 deg beyond -120) must fall back to joint space for that segment, not raise
+    an UnreachableError about an internal path sample."""
+    a, b = (-173.44407364, -24.80439655, -40.51298062), (-54.45710376, -28.60636356, 138.96183946)
+    tr = quiet_plan([Waypoint(E(*a)), Waypoint(E(*b))], KIN_DEFAULT, V, A, start_joints=np.radians(a))
+    assert np.all(KIN_DEFAULT.within_limits(tr.joints))
+    assert rt.quat_angle(tr.quats[-1], E(*b)) < 1e-9
+    assert_within_limits(tr, V, A)
+    assert any("moved in joint space" in n for n in tr.lock.notes)
+
+
 def test_unreachable_waypoint_is_named_with_its_own_distance():
     # roll 0 -> 180 (goto --euler 0,0,180): the target is 10 deg beyond the roll limit; the short arc's
     # samples near roll 172 are 2 deg away, which is not the target's distance
