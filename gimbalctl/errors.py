@@ -2,14 +2,14 @@
 
     GimbalError
     ├── ConfigError (ValueError)           bad configuration file, key or value
-    │   └── TrajectoryFileError            malformed trajectory file (TOML or CSV)
+    │   ├── TrajectoryFileError            malformed trajectory file (TOML or CSV)
+    │   └── ServoModelMismatch             a servo answered with another model than configured
     ├── UnreachableError (ValueError)      orientation outside the joint limits
     ├── GimbalLockRefused                  plan rejected by on_lock = "error"
     ├── CommError (OSError)                anything between host and servos
     │   ├── PortOpenError                  port missing, busy, or baud rate refused
     │   ├── CommTimeoutError (TimeoutError) a servo stopped answering
-    │   ├── CorruptPacketError             bad CRC / truncated status packet
-    │   └── ServoModelMismatch             ping answered with another model number
+    │   └── CorruptPacketError             bad CRC / truncated status packet
     └── ServoFaultError                    a servo-side fault, naming the axis
         ├── ServoHardwareError             Hardware Error Status bits set (decoded)
         ├── TrackingError                  actual position too far from commanded
@@ -57,8 +57,11 @@ class CorruptPacketError(CommError):
     """A status packet arrived corrupt (bad CRC or truncated) after the configured retries."""
 
 
-class ServoModelMismatch(CommError):
-    """A servo answered a ping with a model number other than the configured one."""
+class ServoModelMismatch(ConfigError):
+    """A servo answered a ping with a model number other than the configured one.
+
+    The bus works; the configuration (or the wiring of ids) is wrong, so it is a ConfigError (CLI exit 3),
+    not a communication error."""
 
 
 class ServoFaultError(GimbalError):
