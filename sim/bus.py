@@ -24,7 +24,6 @@ servos answer.  Dispatch follows the e-manual:
 
 from __future__ import annotations
 
-import math
 import threading
 import tomllib
 from dataclasses import dataclass, field
@@ -414,19 +413,7 @@ class SimulatedBus:
                 mem = s.mem
                 if not mem[68]:
                     continue
-                segs = s._segs
-                if len(segs) == 1 or segs[1][0] > now:
-                    t0, p, v0, a = segs[0]
-                else:
-                    i = len(segs) - 1
-                    while i > 0 and segs[i][0] > now:
-                        i -= 1
-                    t0, p, v0, a = segs[i]
-                dt = now - t0
-                if dt > 0:
-                    p += v0 * dt + 0.5 * a * dt * dt
-                pi = math.floor(p + 0.5)
-                _S32.pack_into(mem, 132, pi)
+                pi = s._present_position_int(now)     # also stores it in the table
                 err = 0x80 if mem[70] else 0
                 u = pi & 0xFFFFFFFF
                 if (u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF:  # needs stuffing

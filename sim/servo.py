@@ -584,17 +584,7 @@ class VirtualServo:
 
     def _present_position_bytes(self, t: float) -> bytes:
         """Present Position (132, 4 bytes) at ``t``, also stored in the table."""
-        segs = self._segs
-        i = len(segs) - 1
-        while i > 0 and segs[i][0] > t:
-            i -= 1
-        t0, p, v0, a = segs[i]
-        dt = t - t0
-        if dt > 0:
-            p += v0 * dt + 0.5 * a * dt * dt
-        b = _S32.pack(int(math.floor(p + 0.5)))
-        self.mem[A_PPOS:A_PPOS + 4] = b
-        return b
+        return _S32.pack(self._present_position_int(t))
 
     def _indirect_read(self, addr: int, data: bytes, now: float) -> bytes:
         out = bytearray(data)
