@@ -76,6 +76,80 @@ _PAIRS = {c: np.triu_indices(c, 1) for c in (2, 4, 6, 8)}
 #: UserWarning naming the segment (smaller ones only go into ``Trajectory.lock.notes`` and the log).
 BRIDGE_WARN_DEG = 10.0
 
+#: Longest trajectory (s) the planner accepts: waypoint times, durations and the planned total. A longer
+#: one is a typo (1e9 s would need a 745 GiB sample grid), refused with a ValueError naming the waypoint.
+MAX_TRAJECTORY_S = 24 * 3600.0
+
+#: Quaternions whose norm differs from 1 by at most this are normalised without a warning (waypoints,
+#: trajectory files and ``Gimbal.move_to`` alike).
+NORM_TOLERANCE = 1e-3
+
+
+def unit_quat(q, what: str, *, stacklevel: int = 2) -> np.ndarray:
+    """Return the quaternion q (4,) scalar-first (w, x, y, z) normalised to unit norm.
+
+    ``what`` names it in messages (e.g. "waypoint 2 ('b'): quat"). Raises ValueError for a wrong shape,
+    NaN/inf or a zero quaternion (via :func:`rotation.validate_quat`); issues a UserWarning naming ``what``
+    and the norm when the norm is further than NORM_TOLERANCE from 1. The one place this rule lives.
+    """
+    arr = rt.validate_quat(q, name=what)
+    if arr.shape != (4,):
+        raise ValueError(f"{what} must be one quaternion, shape (4,) scalar-first (w, x, y, z); "
+                         f"got shape {arr.shape}")
+    norm = float(np.linalg.norm(arr))
+    if not norm >= 1e-9:
+        raise ValueError(f"{what} = {arr.tolist()}: norm {norm:.3g} is not a rotation; expected a unit "
+                         f"quaternion (w, x, y, z)")
+    if abs(norm - 1.0) > NORM_TOLERANCE:
+        warnings.warn(f"{what} = {arr.tolist()} has norm {norm:.6g}, not within {NORM_TOLERANCE:g} of 1; "
+                      f"normalised", UserWarning, stacklevel=stacklevel + 1)
+    return arr / norm
+
+
+def _check_time(value, what: str, *, positive: bool) -> float:
+    """A waypoint time/duration: a real finite number of seconds in [0, MAX_TRAJECTORY_S] (> 0 if positive)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{what} = {value!r}: expected a number of seconds")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{what} = {value!r}: must be finite")
+    if positive and not v > 0:
+        raise ValueError(f"{what} = {value!r}: must be > 0")
+    if v < 0:
+        raise ValueError(f"{what} = {value!r}: must be >= 0")
+    if v > MAX_TRAJECTORY_S:
+        raise ValueError(f"{what} = {value!r}: must be <= MAX_TRAJECTORY_S = {MAX_TRAJECTORY_S:g} s (24 h)")
+    return v
+
+
+def _check_waypoint_times(wps):
+    """ValueError naming the waypoint (from 1), key and value: t finite, >= 0 and strictly increasing past
+    the previous waypoint's earliest time; duration finite and > 0 (not on the first waypoint); nothing
+    beyond MAX_TRAJECTORY_S."""
+    earliest = None
+    for i, w in enumerate(wps):
+        name = f"waypoint {_wp_name(wps, i)}"
+        if w.t is not None and w.duration is not None:
+            raise ValueError(f"{name}: both t = {w.t!r} and duration = {w.duration!r}: give at most one")
+        if w.t is not None:
+            t = _check_time(w.t, f"{name}: t", positive=False)
+            if earliest is not None and not t > earliest:
+                raise ValueError(f"{name}: t = {w.t!r}: times not increasing: the previous waypoint is at "
+                                 f"t >= {earliest:g} s")
+            earliest = t
+        elif w.duration is not None:
+            if i == 0:
+                raise ValueError(f"{name}: duration = {w.duration!r}: the first waypoint has no previous one; "
+                                 f"use t or nothing")
+            d = _check_time(w.duration, f"{name}: duration", positive=True)
+            if earliest is not None:
+                earliest += d
+                if earliest > MAX_TRAJECTORY_S:
+                    raise ValueError(f"{name}: duration = {w.duration!r}: the trajectory would last at least "
+                                     f"{earliest:g} s, more than MAX_TRAJECTORY_S = {MAX_TRAJECTORY_S:g} s")
+        elif i == 0:
+            earliest = 0.0
+
 
 # --------------------------------------------------------------------------------------------- data types
 @dataclass
@@ -92,7 +166,15 @@ class Waypoint:
     label: str = ""
 
     def __post_init__(self):
-        self.quat = np.asarray(self.quat, dtype=float).reshape(4)
+        what = f"Waypoint({self.label!r}).quat" if self.label else "Waypoint.quat"
+        try:
+            arr = np.asarray(self.quat, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} = {self.quat!r}: expected 4 real numbers (w, x, y, z)") from None
+        if arr.shape != (4,):
+            raise ValueError(f"{what} must be one quaternion, shape (4,) scalar-first (w, x, y, z); "
+                             f"got shape {arr.shape}")
+        self.quat = arr
 
 
 @dataclass
@@ -1085,11 +1167,8 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
         raise ValueError("plan: waypoints is empty; at least one waypoint is needed")
     Q = np.empty((len(wps), 4))
     for i, w in enumerate(wps):
-        qi = np.asarray(w.quat, dtype=float).reshape(4)
-        nrm = float(np.linalg.norm(qi))
-        if not np.all(np.isfinite(qi)) or nrm < 1e-9:
-            raise ValueError(f"waypoint {i} ({w.label!r}): quat = {qi.tolist()} is not a rotation")
-        Q[i] = qi / nrm
+        Q[i] = unit_quat(w.quat, f"quat of waypoint {_wp_name(wps, i)}", stacklevel=2)
+    _check_waypoint_times(wps)
     nz = Q[0][np.flatnonzero(np.abs(Q[0]) > 1e-15)[0]]
     if Q[0, 0] < 0 or (Q[0, 0] == 0 and nz < 0):   # canonical first sign: q and -q plan bit-identically
         Q[0] = -Q[0]
@@ -1149,6 +1228,10 @@ def plan(waypoints, kinematics, max_velocity, max_accel, *, start_joints=None, i
         min_t = [float(tp.node_times[b] - tp.node_times[a]) for a, b in seg_nodes]
         tp, dwell_at, reports = _apply_requested_times(
             wps, tt0, seg_nodes, min_t, tp, s, joints, m0, m1, Vp, Ap, stop, interpolation, moving)
+        total_s = float(tp.node_times[-1]) + sum(dwell_at.values())
+        if total_s > MAX_TRAJECTORY_S:
+            raise ValueError(f"plan: the trajectory would take {total_s:.6g} s, more than MAX_TRAJECTORY_S = "
+                             f"{MAX_TRAJECTORY_S:g} s (24 h) at these joint limits; split it or raise the limits")
         times, pos, vel, acc, node_t = _resample(s, joints, m0, m1, tp, dwell_at, sample_dt)
         rv = np.abs(vel).max(axis=0) / V
         ra = np.abs(acc).max(axis=0) / A

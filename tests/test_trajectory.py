@@ -378,7 +378,7 @@ def test_plan_bad_limits_and_waypoints():
         plan(wps, KIN, [1.0, 1.0], A)
     with pytest.raises(ValueError, match="empty"):
         plan([], KIN, V, A)
-    with pytest.raises(ValueError, match=r"waypoint 1 \('bad'\).*not a rotation"):
+    with pytest.raises(ValueError, match=r"waypoint 1 \('bad'\) must be a non-zero quaternion"):
         plan([wps[0], Waypoint(np.zeros(4), label="bad")], KIN, V, A)
 
 
@@ -531,3 +531,63 @@ def test_sweep_beyond_the_pan_range_warns_loudly_naming_the_segment(monkeypatch)
         warnings.simplefilter("error", UserWarning)
         tr = quiet_plan(wps, kin, V, A, start_joints=np.zeros(3))
     assert any("branch switch" in n for n in tr.lock.notes)
+
+
+# ------------------------------------------------------------------------ input checks (review 2)
+_Q0, _Q1 = E(0, 0, 0), E(10, 0, 0)
+
+
+@pytest.mark.parametrize("kw, pattern", [
+    (dict(duration=-1.0), r"waypoint \d+ \('b'\): duration = -1.0: must be > 0"),
+    (dict(duration=0.0), r"waypoint \d+ \('b'\): duration = 0.0: must be > 0"),
+    (dict(duration=math.nan), r"waypoint \d+ \('b'\): duration = nan: must be finite"),
+    (dict(t=math.nan), r"waypoint \d+ \('b'\): t = nan: must be finite"),
+    (dict(t=0.0), r"waypoint \d+ \('b'\): t = 0.0: times not increasing"),
+    (dict(t=-1.0), r"waypoint \d+ \('b'\): t = -1.0: must be >= 0"),
+    (dict(duration=1e9), r"waypoint \d+ \('b'\): duration = 1000000000.0: must be <= MAX_TRAJECTORY_S"),
+    (dict(t=1e9), r"waypoint \d+ \('b'\): t = 1000000000.0: must be <= MAX_TRAJECTORY_S"),
+])
+def test_plan_rejects_bad_waypoint_times(kw, pattern):
+    wps = [Waypoint(_Q0, t=0.0, label="a"), Waypoint(_Q1, label="b", **kw)]
+    with pytest.raises(ValueError, match=pattern):
+        plan(wps, KIN, V, A)
+
+
+def test_plan_bounds_total_and_first_duration():
+    from gimbalctl.trajectory import MAX_TRAJECTORY_S
+    assert MAX_TRAJECTORY_S == 24 * 3600.0
+    wps = [Waypoint(_Q0), Waypoint(_Q1, duration=0.6 * MAX_TRAJECTORY_S, label="b"),
+           Waypoint(_Q0, duration=0.6 * MAX_TRAJECTORY_S, label="c")]
+    with pytest.raises(ValueError, match=r"waypoint \d+ \('c'\): duration = .*more than MAX_TRAJECTORY_S"):
+        plan(wps, KIN, V, A)
+    with pytest.raises(ValueError, match=r"waypoint \d+ \('a'\): duration = 1.0: the first waypoint"):
+        plan([Waypoint(_Q0, duration=1.0, label="a"), Waypoint(_Q1)], KIN, V, A)
+    # a plan_move with an absurd duration is refused before any sample grid is allocated
+    with pytest.raises(ValueError, match=r"\('target'\): duration = 1000000000.0: must be <= MAX_TRAJECTORY_S"):
+        plan_move(np.zeros(3), _Q1, KIN, V, A, duration=1e9)
+    # the slowest joint limits make even the fastest plan longer than the bound: refused, not MemoryError
+    with pytest.raises(ValueError, match=r"would take .* s, more than MAX_TRAJECTORY_S"):
+        plan([Waypoint(_Q0), Waypoint(E(180, 0, 0))], KIN, np.full(3, 1e-5), np.full(3, 1e-9))
+    # a long but legal duration still plans
+    tr = plan([Waypoint(_Q0), Waypoint(_Q1, duration=600.0)], KIN, V, A, sample_dt=1.0)
+    assert tr.duration == pytest.approx(600.0)
+
+
+def test_waypoint_and_plan_validate_quaternions():
+    with pytest.raises(ValueError, match=r"Waypoint\('b'\)\.quat must be one quaternion, shape \(4,\).*got shape \(3,\)"):
+        Waypoint([1.0, 0.0, 0.0], label="b")
+    with pytest.raises(ValueError, match=r"Waypoint\.quat must be one quaternion.*got shape \(2, 4\)"):
+        Waypoint([[1.0, 0, 0, 0], [1.0, 0, 0, 0]])
+    with pytest.raises(ValueError, match=r"Waypoint\.quat = \['a', 0, 0, 0\]: expected 4 real numbers"):
+        Waypoint(["a", 0, 0, 0])
+    with pytest.raises(ValueError, match=r"quat of waypoint \d+ \('b'\) must be finite"):
+        plan([Waypoint(_Q0), Waypoint([math.nan, 0, 0, 1], label="b")], KIN, V, A)
+    # a quaternion far from unit norm plans (normalised) with a UserWarning naming the waypoint and norm
+    with pytest.warns(UserWarning, match=r"quat of waypoint \d+ \('b'\) = \[2.0, 0.0, 0.0, 0.0\] has norm 2, "
+                                         r"not within 0.001 of 1; normalised"):
+        tr = plan([Waypoint(_Q1), Waypoint([2.0, 0, 0, 0], label="b")], KIN, V, A)
+    assert np.allclose(tr.joints[-1], 0.0, atol=1e-9)
+    # within the tolerance: silent
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plan([Waypoint(_Q1), Waypoint([1.0005, 0, 0, 0])], KIN, V, A)
