@@ -85,12 +85,13 @@ MAX_TRAJECTORY_S = 24 * 3600.0
 NORM_TOLERANCE = 1e-3
 
 
-def unit_quat(q, what: str, *, stacklevel: int = 2) -> np.ndarray:
+def unit_quat(q, what: str, *, stacklevel: int = 2, shown=None) -> np.ndarray:
     """Return the quaternion q (4,) scalar-first (w, x, y, z) normalised to unit norm.
 
     ``what`` names it in messages (e.g. "waypoint 2 ('b'): quat"). Raises ValueError for a wrong shape,
     NaN/inf or a zero quaternion (via :func:`rotation.validate_quat`); issues a UserWarning naming ``what``
     and the norm when the norm is further than NORM_TOLERANCE from 1. The one place this rule lives.
+    shown: the value as the user wrote it, for the messages (default: the array's values).
     """
     arr = rt.validate_quat(q, name=what)
     if arr.shape != (4,):
@@ -101,7 +102,7 @@ def unit_quat(q, what: str, *, stacklevel: int = 2) -> np.ndarray:
         raise ValueError(f"{what} = {arr.tolist()}: norm {norm:.3g} is not a rotation; expected a unit "
                          f"quaternion (w, x, y, z)")
     if abs(norm - 1.0) > NORM_TOLERANCE:
-        warnings.warn(f"{what} = {arr.tolist()} has norm {norm:.6g}, not within {NORM_TOLERANCE:g} of 1; "
+        warnings.warn(f"{what} = {arr.tolist() if shown is None else shown!r} has norm {norm:.6g}, not within {NORM_TOLERANCE:g} of 1; "
                       f"normalised", UserWarning, stacklevel=stacklevel + 1)
     return arr / norm
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 import csv
 import math
 import tomllib
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,12 +37,13 @@ import numpy as np
 
 from gimbalctl.errors import TrajectoryFileError
 from gimbalctl.rotation import euler_to_quat
-from gimbalctl.trajectory import Waypoint
+from gimbalctl.trajectory import MAX_TRAJECTORY_S, NORM_TOLERANCE, Waypoint, unit_quat
 
-__all__ = ["TrajectorySpec", "load_trajectory", "chain_quat_from_euler_rad", "NORM_TOLERANCE"]
+__all__ = ["TrajectorySpec", "load_trajectory", "chain_quat_from_euler_rad", "NORM_TOLERANCE",
+           "MAX_TRAJECTORY_S"]
 
-#: Quaternions whose norm differs from 1 by at most this are normalised without a warning.
-NORM_TOLERANCE = 1e-3
+# NORM_TOLERANCE (quaternions within it of unit norm are normalised silently) and MAX_TRAJECTORY_S (the
+# longest time or duration accepted) come from gimbalctl.trajectory, so files and plan() share one rule.
 
 INTERPOLATIONS = ("slerp", "smooth")
 _TRAJECTORY_KEYS = {"name", "interpolation", "description"}
@@ -93,13 +93,10 @@ def _numbers(path, where, key, value, n):
 
 def _unit_quat(path, where, key, value, raw):
     """Normalise a finite 4-vector read from the file; zero is an error, far from unit warns."""
-    norm = float(np.linalg.norm(value))
-    if norm < 1e-9:
+    if not float(np.linalg.norm(value)) >= 1e-9:
         _fail(path, where, f"key '{key}' = {raw!r}: a zero quaternion is not a rotation")
-    if abs(norm - 1.0) > NORM_TOLERANCE:
-        warnings.warn(f"{path}: {where}: key '{key}' = {raw!r} has norm {norm:.6g}, "
-                      f"not within {NORM_TOLERANCE:g} of 1; normalised", UserWarning, stacklevel=3)
-    return value / norm
+    # unit_quat -> _unit_quat -> _load_* -> load_trajectory -> the caller
+    return unit_quat(value, f"{path}: {where}: key '{key}'", stacklevel=4, shown=raw)
 
 
 def _number(path, where, key, value, *, positive=False, nonneg=False):
@@ -112,6 +109,9 @@ def _number(path, where, key, value, *, positive=False, nonneg=False):
         _fail(path, where, f"key '{key}' = {value!r}: must be > 0")
     if nonneg and v < 0:
         _fail(path, where, f"key '{key}' = {value!r}: must be >= 0")
+    if v > MAX_TRAJECTORY_S:
+        _fail(path, where, f"key '{key}' = {value!r}: must be <= {MAX_TRAJECTORY_S:g} s (24 h, "
+                           f"MAX_TRAJECTORY_S)")
     return v
 
 
@@ -130,6 +130,9 @@ def load_trajectory(path) -> TrajectorySpec:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise TrajectoryFileError(f"{path}: cannot read trajectory file: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise TrajectoryFileError(f"{path}: not a UTF-8 text file (byte {exc.start}: {exc.reason}): expected "
+                                  f"a {suffix[1:].upper()} trajectory file") from exc
     if suffix == ".toml":
         return _load_toml(path, text)
     return _load_csv(path, text)
@@ -207,6 +210,10 @@ def _load_toml(path: Path, text: str) -> TrajectorySpec:
             duration = _number(path, where, "duration", wp["duration"], positive=True)
             if earliest is not None:
                 earliest += duration
+                if earliest > MAX_TRAJECTORY_S:
+                    _fail(path, where, f"key 'duration' = {wp['duration']!r}: the trajectory would last at "
+                                       f"least {earliest:g} s, more than {MAX_TRAJECTORY_S:g} s (24 h, "
+                                       f"MAX_TRAJECTORY_S)")
         else:
             if i == 0:
                 earliest = 0.0
@@ -257,6 +264,9 @@ def _load_csv(path: Path, text: str) -> TrajectorySpec:
         t = vals[0]
         if t < 0:
             _fail(path, where, f"column 't' = {cells[0]!r}: must be >= 0")
+        if t > MAX_TRAJECTORY_S:
+            _fail(path, where, f"column 't' = {cells[0]!r}: must be <= {MAX_TRAJECTORY_S:g} s (24 h, "
+                               f"MAX_TRAJECTORY_S)")
         if prev_t is not None and t <= prev_t:
             _fail(path, where, f"column 't' = {cells[0]!r}: times not increasing (previous t = {prev_t:g})")
         prev_t = t

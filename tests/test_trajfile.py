@@ -171,3 +171,43 @@ def test_csv_far_from_unit_warns_naming_line(tmp_path):
     p = write(tmp_path, "t,w,x,y,z\n0,1,0,0,0\n1,2,0,0,0\n", name="s.csv")
     with pytest.warns(UserWarning, match=r"line 3: key 'w,x,y,z' = '2,0,0,0' has norm 2"):
         load_trajectory(p)
+
+
+# ------------------------------------------------------------------ bounds and encodings (review 2)
+@pytest.mark.parametrize("body, pattern", [
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\n[[waypoint]]\nlabel = \"b\"\nquat = [1, 0, 0, 0]\nduration = 1e9\n",
+     r"waypoint 2 of 2 \('b'\): key 'duration' = 1000000000.0: must be <= 86400 s \(24 h, MAX_TRAJECTORY_S\)"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\n[[waypoint]]\nquat = [1, 0, 0, 0]\nt = 1e9\n",
+     r"waypoint 2 of 2: key 't' = 1000000000.0: must be <= 86400 s"),
+    ("[[waypoint]]\nquat = [1, 0, 0, 0]\n" + "[[waypoint]]\nquat = [1, 0, 0, 0]\nduration = 50000.0\n" * 2,
+     r"waypoint 3 of 3: key 'duration' = 50000.0: the trajectory would last at least 100000 s, more than 86400"),
+])
+def test_toml_times_bounded(tmp_path, body, pattern):
+    p = write(tmp_path, HEAD + body)
+    with pytest.raises(TrajectoryFileError, match=re.escape(str(p)) + ": " + pattern):
+        load_trajectory(p)
+
+
+def test_csv_time_bounded(tmp_path):
+    p = write(tmp_path, "t,w,x,y,z\n0,1,0,0,0\n1e9,1,0,0,0\n", name="s.csv")
+    with pytest.raises(TrajectoryFileError, match=re.escape(str(p)) + r": line 3: column 't' = '1e9': "
+                                                                     r"must be <= 86400 s"):
+        load_trajectory(p)
+    # the bound itself is accepted
+    assert load_trajectory(write(tmp_path, "t,w,x,y,z\n0,1,0,0,0\n86400,1,0,0,0\n", name="ok.csv")
+                           ).waypoints[1].t == 86400.0
+
+
+@pytest.mark.parametrize("name", ["bin.toml", "bin.csv"])
+def test_non_utf8_file_is_a_trajectory_file_error(tmp_path, name):
+    p = tmp_path / name
+    p.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00binary")
+    with pytest.raises(TrajectoryFileError, match=re.escape(str(p)) + r": not a UTF-8 text file \(byte 0: "
+                                                  r"invalid start byte\): expected a (TOML|CSV) trajectory file"):
+        load_trajectory(p)
+
+
+def test_norm_rule_shared_with_the_planner():
+    import gimbalctl.trajectory as tj
+    import gimbalctl.trajfile as tf
+    assert tf.NORM_TOLERANCE is tj.NORM_TOLERANCE and tf.MAX_TRAJECTORY_S is tj.MAX_TRAJECTORY_S
