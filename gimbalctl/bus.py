@@ -26,8 +26,13 @@ below and changes nothing on the servos. ``ServoBus.open_raw(config)`` only open
 Multi-turn (extended position). The servo does not store its turn count: a power cycle or a reboot
 rebases Present Position into one turn. :meth:`ServoBus.reboot` reads the position before and restores
 the whole turns after (``turn_offset_ticks``, added to Present Position and taken off Goal Position),
-with a warning. After a power cycle nothing can restore them: on connect, a freshly booted
-extended-position servo (its RAM at defaults) is taken within one turn of zero, with a warning.
+with a warning. After a power cycle (or a reboot by an earlier command) nothing can restore them: on
+connect, a freshly booted extended-position servo is taken within one turn of zero, with a warning, and
+(unless the port knows the turns) that connection refuses moves of more than one turn from where the axis
+stands. "Freshly booted" = the connect marker is absent: Indirect Address 12 (RAM, not in the cycle map)
+set to :data:`CONNECT_MARKER_VALUE` by every connection's configure, never by a reboot's re-configure.
+Holding (:meth:`ServoBus.hold`, torque on) never clips to the limits: a servo outside them holds where it
+is; connecting to one outside them (torque on or off) brings it to the nearest limit gently.
 
 Byte stuffing. dynamixel-sdk 4.1.0 never stuffs what it sends; a goal whose bytes contain FF FF FD
 (only -131073 within the extended range) is nudged one tick (the config keeps extended limits within
@@ -129,6 +134,14 @@ _STATUS_ERRORS = {1: "Result Fail", 2: "Instruction Error", 3: "CRC Error", 4: "
 _CYCLE_SOURCES = [70] + list(range(126, 136))
 _INDIRECT_ADDR_1 = 168
 _INDIRECT_DATA_1 = 224
+#: Connect marker (fresh-boot detection). Indirect Address 12 (RAM, address 190, 2 bytes; not used by the
+#: 11-entry cycle map) is set to this value only by the connect-time :meth:`ServoBus.configure`, never by
+#: :meth:`ServoBus.reboot`'s re-configure. Its boot default is 235 (Indirect Data 12), so a servo whose
+#: Indirect Address 12 is not this value has booted (power cycle or reboot) since gimbalctl last connected.
+#: The value points Indirect Data 12 at Present Temperature (146, read-only): reading it is harmless and
+#: nothing writes Indirect Data 12.
+CONNECT_MARKER_ADDR = _INDIRECT_ADDR_1 + 2 * 11
+CONNECT_MARKER_VALUE = 146
 
 
 def decode_hardware_error(status: int) -> tuple[str, ...]:
@@ -238,8 +251,12 @@ class ServoBus:
         #: Whole turns (ticks, multiples of 4096) added to each servo's Present Position and taken off
         #: its Goal Position: restores an extended-position axis's turn count after a reboot.
         self.turn_offset_ticks = np.zeros(len(self.axes), dtype=np.int64)
-        #: Per axis (name): whether the last configure found the servo freshly booted (RAM at defaults).
+        #: Per axis (name): whether the last configure found the servo freshly booted (no connect marker).
         self.fresh_boot: dict[str, bool] = {}
+        #: Per axis (name): (lo_deg, hi_deg) servo-space range this connection is restricted to (an
+        #: extended-position axis found freshly booted with its turn count unknown: one turn either side
+        #: of where it stands, within the configured limits).
+        self.restricted_deg: dict[str, tuple[float, float]] = {}
 
     # -- lifecycle ---------------------------------------------------------------------------------
     @property
@@ -450,10 +467,12 @@ class ServoBus:
             try:
                 model = self.ping(ax.id)
             except CommTimeoutError as exc:
-                raise CommTimeoutError(
+                err = CommTimeoutError(
                     f"axis {ax.name!r}: servo id {ax.id} does not answer on {self.port_name} at "
                     f"{self.baud} bps; check power, wiring, id and baud rate (`gimbalctl scan` lists "
-                    f"what answers)") from exc
+                    f"what answers at this baud, `gimbalctl scan --all-bauds` at every common one)")
+                err.axis, err.servo_id = ax.name, ax.id
+                raise err from exc
             finally:
                 self.retries = saved
             expected = MODELS[ax.model].model_number
@@ -478,9 +497,19 @@ class ServoBus:
             axis = self._axis_of.get(dxl_id)
             bits = decode_hardware_error(status)
             text = ", ".join(_HES_TEXT[b] for b in bits) or "unknown bits"
+            try:
+                shutdown = self.read(dxl_id, "Shutdown")
+            except (CommError, ServoFaultError):
+                shutdown = None
+            if shutdown is not None and status & shutdown:
+                tail = (f"torque is off until the servo is rebooted (`gimbalctl reboot {axis}`)")
+            elif shutdown is not None:
+                tail = (f"not in the servo's Shutdown mask 0x{shutdown:02X}, so torque stays on; fix the "
+                        f"cause (a reboot clears the status: `gimbalctl reboot {axis}`)")
+            else:
+                tail = (f"torque may be off (Shutdown mask unreadable); `gimbalctl reboot {axis}` clears it")
             raise ServoHardwareError(
-                f"axis {axis!r} (servo id {dxl_id}): hardware error 0x{status:02X} ({text}); torque is "
-                f"off until the servo is rebooted (`gimbalctl reboot {axis}`)",
+                f"axis {axis!r} (servo id {dxl_id}): hardware error 0x{status:02X} ({text}); {tail}",
                 axis=axis, servo_id=dxl_id, status=status, bits=bits)
 
     def configure(self) -> None:
@@ -491,6 +520,13 @@ class ServoBus:
         for ax in self.axes:
             self._warn_turn_count(ax)
             self._torque_on_at_present(ax)
+        for ax in self.axes:
+            self.write(ax.id, CONNECT_MARKER_ADDR, CONNECT_MARKER_VALUE, size=2)
+            got = self.read(ax.id, CONNECT_MARKER_ADDR, size=2)
+            if got != CONNECT_MARKER_VALUE:
+                raise CommError(f"axis {ax.name!r} (servo id {ax.id}): connect marker (Indirect Address "
+                                f"12, address {CONNECT_MARKER_ADDR}) reads back {got} after writing "
+                                f"{CONNECT_MARKER_VALUE}")
         self._setup_groups(indirect=indirect)
         self.configured = True
 
@@ -523,7 +559,9 @@ class ServoBus:
         if ax.operating_mode == "position":
             eeprom += [("Max Position Limit", hi), ("Min Position Limit", lo)]
         differ = [(name, value) for name, value in eeprom if self.read(ax.id, name) != value]
-        self.fresh_boot[ax.name] = self.read(ax.id, "Profile Velocity") != pv
+        # Fresh boot: the connect marker (only connect-time configure() sets it) is gone. Not Profile
+        # Velocity: reboot()'s re-configure writes that too, which hid a reboot from the next connection.
+        self.fresh_boot[ax.name] = self.read(ax.id, CONNECT_MARKER_ADDR, size=2) != CONNECT_MARKER_VALUE
         if differ:
             if self.read(ax.id, "Torque Enable"):
                 log.info("axis %r (servo id %d): torque off to change %s", ax.name, ax.id,
@@ -551,19 +589,35 @@ class ServoBus:
         """Extended position: a servo does not store its turn count over a power cycle (or reboot).
 
         After one, Present Position is rebased into one turn, so the pan angle is taken within one turn
-        of zero: if the gimbal was turned by whole turns while off, the limits are off by those turns.
-        Warned when the servo was found freshly booted (RAM at defaults) on connect.
+        of zero: if the gimbal was turned by whole turns while off (or stood at several turns when it
+        was rebooted by an earlier command), the limits are off by those turns. Detected by the connect
+        marker (:data:`CONNECT_MARKER_ADDR`) being absent. Unless the port knows the turn count (a fresh
+        simulated bus), this connection then warns and restricts the axis to ONE TURN either side of
+        its present position (within the configured limits, :attr:`restricted_deg`): a move beyond is
+        refused with UnreachableError, nothing sent. This bounds, not removes, the risk: the next
+        connection finds the marker and trusts the rebased angle. Verify the angle (``gimbalctl
+        status``) before moving it by more than a turn.
         """
         if ax.operating_mode != "extended_position" or not self.fresh_boot.get(ax.name):
             return
         k = self.ids.index(ax.id)
         present = self.read(ax.id, "Present Position") + int(self.turn_offset_ticks[k])
         known = self.opened is not None and self.opened.turn_count_known
-        log.log(logging.INFO if known else logging.WARNING, "axis %r (servo id %d, extended position): powered up or rebooted since it was last "
-                    "configured; the servo does not keep its turn count, so its angle (%.1f deg) is taken "
-                    "within one turn of zero: if it was turned by whole turns while off, the limits %g ... %g "
-                    "deg are off by those turns", ax.name, ax.id,
-                    math.degrees(float(ticks_to_rad(present))) * ax.direction, ax.min_deg, ax.max_deg)
+        if not known:
+            lo = max(int(self.servo_lower_ticks[k]), min(present, int(self.servo_upper_ticks[k])) - TICKS_PER_TURN)
+            hi = min(int(self.servo_upper_ticks[k]), max(present, int(self.servo_lower_ticks[k])) + TICKS_PER_TURN)
+            self.servo_lower_ticks[k], self.servo_upper_ticks[k] = lo, hi
+            self._lower_exact[k], self._upper_exact[k] = lo - 1e-6, hi + 1e-6
+            self.restricted_deg[ax.name] = ((lo - CENTER_TICKS) * 360.0 / TICKS_PER_TURN,
+                                            (hi - CENTER_TICKS) * 360.0 / TICKS_PER_TURN)
+        log.log(logging.INFO if known else logging.WARNING,
+                "axis %r (servo id %d, extended position): powered up or rebooted since gimbalctl last "
+                "connected; the servo does not keep its turn count, so its angle (%.1f deg) is taken within "
+                "one turn of zero: if it was turned by whole turns while off or stood at several turns when "
+                "rebooted, the limits %g ... %g deg are off by those turns%s", ax.name, ax.id,
+                math.degrees(float(ticks_to_rad(present))) * ax.direction, ax.min_deg, ax.max_deg,
+                "" if known else "; for this connection moves of more than one turn from here are refused "
+                "(check the angle with `gimbalctl status`)")
 
     #: Profile Velocity = this x max_velocity_dps (capped at the model's Velocity Limit): the planner
     #: never commands more than max_velocity_dps, but a servo capped at exactly the commanded peak speed
@@ -593,18 +647,21 @@ class ServoBus:
     def _torque_on_at_present(self, ax) -> None:
         """Torque on with a goal of the present position, so nothing jumps.
 
-        A servo found outside its limits (moved by hand with torque off) gets the nearest limit as goal,
-        approached with the configured acceleration (not the streaming profile's instant one), waited
-        for (bounded), then the streaming profile is restored.
+        A servo found outside its limits (moved by hand with torque off, or holding there with torque
+        on, e.g. under an earlier wider configuration) gets the nearest limit as goal, approached with
+        the configured acceleration and Profile Velocity (not the streaming profile's instant one),
+        waited for (bounded), then the streaming profile is restored. An already holding servo within
+        its limits is left alone (no new goal).
         """
-        if self.read(ax.id, "Torque Enable") == 1:
-            return          # already holding (an already configured servo): leave its goal alone
+        holding = self.read(ax.id, "Torque Enable") == 1
         k = self.ids.index(ax.id)
         off = int(self.turn_offset_ticks[k])
         present = self.read(ax.id, "Present Position") + off
         lo, hi = ax.servo_limits_ticks()
         goal = int(np.clip(present, lo, hi))
         outside = goal != present
+        if holding and not outside:
+            return          # already holding (an already configured servo): leave its goal alone
         if outside:
             log.warning("axis %r (servo id %d): present position %d ticks is outside the limits %d ... %d; "
                         "moving it to %d with the configured acceleration", ax.name, ax.id, present, lo, hi,
@@ -777,8 +834,9 @@ class ServoBus:
                 try:
                     self.ping(ax.id)
                 except CommTimeoutError:
-                    raise CommTimeoutError(
-                        f"axis {ax.name!r} (servo id {ax.id}) stopped answering: {exc}") from exc
+                    err = CommTimeoutError(f"axis {ax.name!r} (servo id {ax.id}) stopped answering: {exc}")
+                    err.axis, err.servo_id = ax.name, ax.id
+                    raise err from exc
                 except CommError:
                     continue
         finally:
@@ -822,26 +880,38 @@ class ServoBus:
         raw = _unstuffable(int(goal_ticks) - int(self.turn_offset_ticks[k]), self.axes[k])
         self.write(dxl_id, "Goal Position", raw)
 
+    #: A present position at most this many ticks outside a limit (settling under load) is held ON the
+    #: limit (a position-mode servo refuses a goal outside its Position Limits); further outside it is
+    #: held where it is: never a clip that would jump.
+    HOLD_SLACK_TICKS = 3
+
+    def _hold_goal(self, dxl_id: int) -> int:
+        k = self.ids.index(dxl_id)
+        present = int(self._present_ticks(dxl_id))
+        lo, hi = int(self.servo_lower_ticks[k]), int(self.servo_upper_ticks[k])
+        if lo - self.HOLD_SLACK_TICKS <= present < lo:
+            return lo
+        if hi < present <= hi + self.HOLD_SLACK_TICKS:
+            return hi
+        return present
+
     def torque(self, on: bool, ids: Iterable[int] | None = None) -> None:
         """Torque Enable on/off for ``ids`` (default all). Turning on first sets the goal to the present
         position. Every servo is tried; one error naming all that failed is raised afterwards."""
         def one(dxl_id):
             if on:
-                k = self.ids.index(dxl_id)
-                goal = int(np.clip(self._present_ticks(dxl_id), self.servo_lower_ticks[k],
-                                   self.servo_upper_ticks[k]))
-                self._write_goal_one(dxl_id, goal)
+                # hold where it is, never clipped to the limits (that would be an uncommanded jump)
+                self._write_goal_one(dxl_id, self._hold_goal(dxl_id))
             self.write(dxl_id, "Torque Enable", 1 if on else 0)
 
         self._each(f"torque {'on' if on else 'off'}", self.ids if ids is None else list(ids), one)
 
     def hold(self, ids: Iterable[int] | None = None) -> np.ndarray:
-        """Goal := present position (clamped to the limits) for ``ids`` (default all); returns the goal
-        ticks. Every servo is tried; one error naming all that failed is raised afterwards."""
+        """Goal := present position for ``ids`` (default all); returns the goal ticks. Never clipped to
+        the limits: a servo found outside them holds where it is (a clip would be an uncommanded jump at
+        full profile speed); only within HOLD_SLACK_TICKS of a limit is the goal put on it. Every servo is tried; one error naming all that failed is raised afterwards."""
         def one(dxl_id):
-            k = self.ids.index(dxl_id)
-            goal = int(np.clip(self._present_ticks(dxl_id), self.servo_lower_ticks[k],
-                               self.servo_upper_ticks[k]))
+            goal = self._hold_goal(dxl_id)
             self._write_goal_one(dxl_id, goal)
             return goal
 

@@ -281,9 +281,16 @@ class Gimbal:
         if bad.any():
             i, k = map(int, np.argwhere(bad)[0])
             ax = self.config.axis_list[k]
+            extra = ""
+            if ax.name in getattr(self.bus, "restricted_deg", {}) and not bad_joint[i, k]:
+                lo_s, hi_s = self.bus.restricted_deg[ax.name]
+                extra = (f" (for this connection {ax.name} is restricted to one turn around where it stood, "
+                         f"servo {lo_s:.1f} ... {hi_s:.1f} deg: it was found freshly booted and its turn "
+                         f"count is unknown; check it with `gimbalctl status`, the next command has the "
+                         f"full limits)")
             raise UnreachableError(
                 f"{what}: sample {i} needs {ax.name} = {math.degrees(j[i, k]):.3f} deg, outside the "
-                f"configured limits {ax.min_deg:g} ... {ax.max_deg:g} deg; nothing was sent")
+                f"configured limits {ax.min_deg:g} ... {ax.max_deg:g} deg{extra}; nothing was sent")
 
     # -- moves -------------------------------------------------------------------------------------
     #: A present position this close outside a joint limit (a servo settling a tick or two past it

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from gimbalctl import ports
+from conftest import GIMBAL_TOML as REPO_TOML
 from gimbalctl.bus import (ServoBus, decode_hardware_error, rad_to_ticks, ticks_to_rad)
 from gimbalctl.config import PROFILE_VELOCITY_UNIT_DPS, load_config
 from gimbalctl.errors import (CommError, CommTimeoutError, CorruptPacketError, PortOpenError,
@@ -551,3 +552,111 @@ def test_open_raw_opens_without_ping_or_configure(virtual_config):
         assert [b.sim_bus.servo(i).read_item("Torque Enable") for i in (1, 3)] == [0, 0]
     finally:
         b.close()
+
+
+# -- review 2: fresh-boot marker survives a reboot's re-configure; hold never clips -------------------
+
+def _shared_scheme(monkeypatch, config, *, turn_count_known=False):
+    """A port 'shared://' that reconnects to ONE persistent simulated bus (a later gimbalctl command on
+    the same powered gimbal); the turn count is unknown to the port, as on hardware."""
+    import sim
+    from sim.transport import SimPortHandler
+
+    clock = sim.SimClock()
+    simbus = ports.build_sim_bus(config, clock)[0]
+
+    def opener(port, baud, cfg):
+        cls = type("H", (ports.DeliberateTimeout, SimPortHandler), {})
+        h = cls(simbus, port_name=port)
+        h.timeout_margin_ms = 5.0
+        h.setBaudRate(baud)
+        return ports.OpenedPort(handler=h, clock=clock, sim_bus=simbus, description="shared",
+                                timeout_margin_ms=5.0, turn_count_known=turn_count_known)
+
+    monkeypatch.setitem(ports._SCHEMES, "shared://", opener)
+    return simbus
+
+
+def _stream_pan(b, target_deg):
+    for k in range(1, 2000):
+        now = math.degrees(b.read_state().position_rad[0])
+        if abs(now - target_deg) < 0.1:
+            break
+        step = max(-2.0, min(2.0, target_deg - now))
+        b.write_goals([math.radians(now + step), 0, 0])
+        b.clock.advance(0.01)
+
+
+def test_reboot_then_new_connection_sees_the_servo_as_fresh_and_restricts_pan(virtual_config, monkeypatch,
+                                                                              caplog):
+    """Review 2 #1: reboot() re-configures Profile Velocity, so that was no fresh-boot sign; the connect
+    marker (Indirect Address 12) is written only by a connection's configure, so the next connection
+    knows the servo was rebooted (pan at 630 deg reads -90 deg) and refuses moves of more than a turn."""
+    from gimbalctl.bus import CONNECT_MARKER_ADDR, CONNECT_MARKER_VALUE
+
+    simbus = _shared_scheme(monkeypatch, virtual_config)
+    with ServoBus(virtual_config, port="shared://") as b:          # first connection after power-up
+        assert b.fresh_boot["pan"] and "pan" in b.restricted_deg
+    with ServoBus(virtual_config, port="shared://") as b:          # marker found: full limits
+        assert not b.fresh_boot["pan"] and b.restricted_deg == {}
+        _stream_pan(b, 360.0)
+        _stream_pan(b, 630.0)
+        assert math.degrees(b.read_state().position_rad[0]) == pytest.approx(630.0, abs=0.2)
+        b.reboot("pan", torque_on=True)                            # `gimbalctl reboot pan`
+        assert simbus.servo(1).read_item(CONNECT_MARKER_ADDR) != CONNECT_MARKER_VALUE
+        b.hold()
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="gimbalctl.bus"):
+        b = ServoBus(virtual_config, port="shared://").open()
+    try:
+        assert b.fresh_boot["pan"]
+        assert any("rebooted since gimbalctl last connected" in r.getMessage()
+                   and "more than one turn" in r.getMessage() for r in caplog.records)
+        pan_deg = math.degrees(b.read_state().position_rad[0])
+        assert pan_deg == pytest.approx(-90.0, abs=0.2)               # the rebased angle
+        lo, hi = b.restricted_deg["pan"]
+        assert lo == pytest.approx(-450.0, abs=0.2) and hi == pytest.approx(270.0, abs=0.2)
+        n = len(simbus.servo(1).goal_history)
+        with pytest.raises(UnreachableError):
+            b.write_goals([math.radians(400.0), 0, 0])                # within +-720, beyond one turn
+        assert len(simbus.servo(1).goal_history) == n
+        b.write_goals([math.radians(200.0), 0, 0])                    # within one turn: allowed
+    finally:
+        b.close()
+
+
+def test_hold_never_clips_a_servo_outside_its_limits(tmp_path, monkeypatch):
+    """Review 2 #2: pan holding at 630 deg (an earlier wider config); a connection under pan +-180 brings
+    it to the limit gently at connect (profile velocity and configured acceleration), and close()/hold()
+    never commands a jump: after the approach every goal is within a few ticks of the present."""
+    from gimbalctl.controller import Gimbal
+
+    wide = load_config(REPO_TOML, port="shared://", env={})
+    simbus = _shared_scheme(monkeypatch, wide, turn_count_known=True)
+    with ServoBus(wide, port="shared://") as b:
+        _stream_pan(b, 630.0)
+        b.hold()
+    text = REPO_TOML.read_text().replace("min_deg = -720.0", "min_deg = -180.0").replace(
+        "max_deg = 720.0", "max_deg = 180.0")
+    assert text != REPO_TOML.read_text()
+    (tmp_path / "narrow.toml").write_text(text)
+    narrow = load_config(tmp_path / "narrow.toml", port="shared://", env={})
+    s = simbus.servo(1)
+    # hold() on its own (bus level): holds where it is, outside the limits, no clip
+    raw = ServoBus(narrow, port="shared://")
+    raw.open(connect=False)
+    try:
+        raw.hold(ids=[1])
+        assert s.goal_history[-1][1] == s.read_item("Present Position")
+    finally:
+        raw.close()
+    n = len(s.goal_history)
+    t0 = simbus.clock.now()
+    g = Gimbal.connect(narrow)
+    # the connect approach: 450 deg at <= 288 deg/s (profile velocity) takes > 1.5 s of simulated time
+    assert simbus.clock.now() - t0 > 1.5
+    assert math.degrees(g.joints()[0]) == pytest.approx(180.0, abs=0.3)
+    n = len(s.goal_history)
+    present = s.read_item("Present Position")
+    g.close()
+    assert all(abs(goal - present) <= 3 for _, goal in s.goal_history[n:])
