@@ -180,7 +180,8 @@ class Waypoint:
 
 @dataclass
 class SegmentReport:
-    """Timing of segment ``index`` (waypoint index-1 -> index): requested_s (None = as fast as possible),
+    """Timing of segment ``index`` (from waypoint ``index`` to ``index + 1``, both counted from 1, as in every
+    message; i.e. ``waypoints[index - 1] -> waypoints[index]``): requested_s (None = as fast as possible),
     planned_s (the time it takes in the plan), stretched (True when the requested time was infeasible and
     the segment takes its minimum feasible time instead)."""
 
@@ -764,13 +765,14 @@ def _inside_runs(margin, threshold, wp_nodes):
 
 
 def _wp_name(wps, i):
-    """'2' or "2 ('label')": waypoint i for messages."""
+    """'3' or "3 ('label')": waypoint index i (from 0) for messages, counted from 1 as the trajectory files
+    and the user count them ("waypoint 2 of 2")."""
     lab = wps[i].label if i < len(wps) else ""
-    return f"{i} ({lab!r})" if lab else f"{i}"
+    return f"{i + 1} ({lab!r})" if lab else f"{i + 1}"
 
 
 def _seg_name(wps, k):
-    """Segment k + 1 (waypoint k -> k + 1), as Trajectory.segments numbers it, for messages."""
+    """Segment k + 1 (from waypoint k + 1 to k + 2, all counted from 1), as Trajectory.segments numbers it."""
     return f"segment {k + 1} (waypoint {_wp_name(wps, k)} -> {_wp_name(wps, k + 1)})"
 
 
@@ -792,7 +794,7 @@ def _check_waypoints(Q, wps, kinematics):
         return
     i = int(bad[0])
     joints, dist = kinematics.nearest_reachable(Q[i])
-    more = f" (and {len(bad) - 1} more waypoint(s): {[int(b) for b in bad[1:]]})" if len(bad) > 1 else ""
+    more = f" (and {len(bad) - 1} more waypoint(s): {[int(b) + 1 for b in bad[1:]]})" if len(bad) > 1 else ""
     msg = (f"waypoint {_wp_name(wps, i)}: orientation q = {np.round(Q[i], 9).tolist()} (w, x, y, z) is "
            f"unreachable within the joint limits (deg: {_limits_text(kinematics)}); the nearest reachable "
            f"orientation is {math.degrees(dist):.3f} deg away from it, at joints {_fmt_joints(joints)}{more}")

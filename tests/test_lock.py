@@ -141,11 +141,11 @@ def test_avoid_smooth_mode_and_several_passes():
 
 def test_avoid_cannot_move_a_waypoint_inside_the_threshold():
     wps = [Waypoint(pass_quat(1, 60.0)), Waypoint(pass_quat(1, 85.0), label="too close")]
-    with pytest.warns(GimbalLockWarning, match=r"waypoint\(s\) 1 \('too close'\) lie inside the threshold "
+    with pytest.warns(GimbalLockWarning, match=r"waypoint\(s\) 2 \('too close'\) lie inside the threshold "
                                                r"themselves and cannot be avoided"):
         tr = plan(wps, KIN, V, A, on_lock="avoid", lock_warn_rad=THRESH)
     reached(tr, wps)                                        # not silently moved
-    assert tr.lock.unavoidable == ["1 ('too close')"]
+    assert tr.lock.unavoidable == ["2 ('too close')"]
 
 
 def test_analyse_windows_on_a_synthetic_plan():
@@ -208,7 +208,7 @@ def test_avoid_through_the_pole_says_why_not_and_what_to_do():
     # the default roll limits +-170 forbid that branch (roll 180), and the target (tilt 110) has no
     # solution at |tilt| < 90: every joint path to it passes tilt = 90 deg, so "avoid" must refuse, saying so
     kin, wps = _tilt_sweep(170.0)
-    with pytest.raises(GimbalLockRefused, match=r"segment 1 \(waypoint 0 \('up'\) -> 1 \('over'\)\) crosses tilt = "
+    with pytest.raises(GimbalLockRefused, match=r"segment 1 \(waypoint 1 \('up'\) -> 2 \('over'\)\) crosses tilt = "
                                                 r"\+-90 deg.*entry's tilt sheet \(\|tilt\| <= 75\.0 deg\).*roll 180\.0 "
                                                 r"outside \[-170, 170\].*widen those joint limits.*on_lock = 'warn'"):
         plan(wps, kin, V, A, start_joints=np.radians([0.0, 70.0, 0.0]), on_lock="avoid", lock_warn_rad=THRESH)
@@ -235,5 +235,5 @@ def test_lock_warning_ends_with_the_ways_around_it_that_apply():
     # a target inside the threshold: only moving it helps
     with pytest.warns(GimbalLockWarning) as rec:
         plan_move(KIN.inverse(pass_quat(1, 60.0)), pass_quat(1, 89.0), KIN, V, A, lock_warn_rad=THRESH)
-    assert str(rec[0].message).endswith("to avoid: move waypoint(s) 1 ('target') to |tilt| <= 75.0 deg (no plan "
+    assert str(rec[0].message).endswith("to avoid: move waypoint(s) 2 ('target') to |tilt| <= 75.0 deg (no plan "
                                         "keeps the margin at a waypoint inside it)")

@@ -378,7 +378,7 @@ def test_plan_bad_limits_and_waypoints():
         plan(wps, KIN, [1.0, 1.0], A)
     with pytest.raises(ValueError, match="empty"):
         plan([], KIN, V, A)
-    with pytest.raises(ValueError, match=r"waypoint 1 \('bad'\) must be a non-zero quaternion"):
+    with pytest.raises(ValueError, match=r"waypoint 2 \('bad'\) must be a non-zero quaternion"):
         plan([wps[0], Waypoint(np.zeros(4), label="bad")], KIN, V, A)
 
 
@@ -449,7 +449,7 @@ KIN_DEFAULT = GimbalKinematics(lower_rad=np.radians([-720.0, -120.0, -170.0]),
 ])
 def test_path_leaving_the_joint_limits_moves_in_joint_space(a, b, joint, dev_deg):
     wps = [Waypoint(E(*a), label="a"), Waypoint(E(*b), label="b")]
-    with pytest.warns(UserWarning, match=rf"segment 1 \(waypoint 0 \('a'\) -> 1 \('b'\)\): the slerp leaves "
+    with pytest.warns(UserWarning, match=rf"segment 1 \(waypoint 1 \('a'\) -> 2 \('b'\)\): the slerp leaves "
                                          rf"the {joint} limits; moved in joint space instead, deviating up "
                                          rf"to \d+\.\d\d deg") as rec:
         tr = quiet_plan(wps, KIN_DEFAULT, V, A, start_joints=np.radians(a))
@@ -482,11 +482,11 @@ def test_unreachable_waypoint_is_named_with_its_own_distance():
     # roll 0 -> 180 (goto --euler 0,0,180): the target is 10 deg beyond the roll limit; the short arc's
     # samples near roll 172 are 2 deg away, which is not the target's distance
     wps = [Waypoint(E(0, 0, 0), label="home"), Waypoint(E(0, 0, 30)), Waypoint(E(0, 0, 180), label="over")]
-    with pytest.raises(UnreachableError, match=r"waypoint 2 \('over'\): .*unreachable.*the nearest reachable "
+    with pytest.raises(UnreachableError, match=r"waypoint 3 \('over'\): .*unreachable.*the nearest reachable "
                                                r"orientation is 10\.000 deg away") as info:
         plan(wps, KIN_DEFAULT, V, A)
     assert info.value.index == 2 and math.degrees(info.value.distance_rad) == pytest.approx(10.0, abs=1e-6)
-    with pytest.raises(UnreachableError, match=r"waypoint 1 \('target'\).*10\.000 deg away"):
+    with pytest.raises(UnreachableError, match=r"waypoint 2 \('target'\).*10\.000 deg away"):
         plan_move(np.zeros(3), E(0, 0, 180), KIN_DEFAULT, V, A)
 
 
@@ -518,7 +518,7 @@ def test_sweep_beyond_the_pan_range_warns_loudly_naming_the_segment(monkeypatch)
     kin = GimbalKinematics(lower_rad=np.radians([-200.0, -120.0, -170.0]),
                            upper_rad=np.radians([200.0, 120.0, 170.0]))
     wps = [Waypoint(E(p, 0, 0)) for p in (0, 120, 240, 0)]      # 360 deg of pan in a 400-deg range from 0
-    with pytest.warns(UserWarning, match=r"segment 2 \(waypoint 1 -> 2\): the joint limits force an IK branch "
+    with pytest.warns(UserWarning, match=r"segment 2 \(waypoint 2 -> 3\): the joint limits force an IK branch "
                                          r"switch \(pan -360\.0 deg\); bridged by a joint-space move "
                                          r"deviating up to 180\.00 deg"):
         tr = quiet_plan(wps, kin, V, A, start_joints=np.zeros(3))
@@ -538,14 +538,14 @@ _Q0, _Q1 = E(0, 0, 0), E(10, 0, 0)
 
 
 @pytest.mark.parametrize("kw, pattern", [
-    (dict(duration=-1.0), r"waypoint \d+ \('b'\): duration = -1.0: must be > 0"),
-    (dict(duration=0.0), r"waypoint \d+ \('b'\): duration = 0.0: must be > 0"),
-    (dict(duration=math.nan), r"waypoint \d+ \('b'\): duration = nan: must be finite"),
-    (dict(t=math.nan), r"waypoint \d+ \('b'\): t = nan: must be finite"),
-    (dict(t=0.0), r"waypoint \d+ \('b'\): t = 0.0: times not increasing"),
-    (dict(t=-1.0), r"waypoint \d+ \('b'\): t = -1.0: must be >= 0"),
-    (dict(duration=1e9), r"waypoint \d+ \('b'\): duration = 1000000000.0: must be <= MAX_TRAJECTORY_S"),
-    (dict(t=1e9), r"waypoint \d+ \('b'\): t = 1000000000.0: must be <= MAX_TRAJECTORY_S"),
+    (dict(duration=-1.0), r"waypoint 2 \('b'\): duration = -1.0: must be > 0"),
+    (dict(duration=0.0), r"waypoint 2 \('b'\): duration = 0.0: must be > 0"),
+    (dict(duration=math.nan), r"waypoint 2 \('b'\): duration = nan: must be finite"),
+    (dict(t=math.nan), r"waypoint 2 \('b'\): t = nan: must be finite"),
+    (dict(t=0.0), r"waypoint 2 \('b'\): t = 0.0: times not increasing"),
+    (dict(t=-1.0), r"waypoint 2 \('b'\): t = -1.0: must be >= 0"),
+    (dict(duration=1e9), r"waypoint 2 \('b'\): duration = 1000000000.0: must be <= MAX_TRAJECTORY_S"),
+    (dict(t=1e9), r"waypoint 2 \('b'\): t = 1000000000.0: must be <= MAX_TRAJECTORY_S"),
 ])
 def test_plan_rejects_bad_waypoint_times(kw, pattern):
     wps = [Waypoint(_Q0, t=0.0, label="a"), Waypoint(_Q1, label="b", **kw)]
@@ -558,12 +558,12 @@ def test_plan_bounds_total_and_first_duration():
     assert MAX_TRAJECTORY_S == 24 * 3600.0
     wps = [Waypoint(_Q0), Waypoint(_Q1, duration=0.6 * MAX_TRAJECTORY_S, label="b"),
            Waypoint(_Q0, duration=0.6 * MAX_TRAJECTORY_S, label="c")]
-    with pytest.raises(ValueError, match=r"waypoint \d+ \('c'\): duration = .*more than MAX_TRAJECTORY_S"):
+    with pytest.raises(ValueError, match=r"waypoint 3 \('c'\): duration = .*more than MAX_TRAJECTORY_S"):
         plan(wps, KIN, V, A)
-    with pytest.raises(ValueError, match=r"waypoint \d+ \('a'\): duration = 1.0: the first waypoint"):
+    with pytest.raises(ValueError, match=r"waypoint 1 \('a'\): duration = 1.0: the first waypoint"):
         plan([Waypoint(_Q0, duration=1.0, label="a"), Waypoint(_Q1)], KIN, V, A)
     # a plan_move with an absurd duration is refused before any sample grid is allocated
-    with pytest.raises(ValueError, match=r"\('target'\): duration = 1000000000.0: must be <= MAX_TRAJECTORY_S"):
+    with pytest.raises(ValueError, match=r"waypoint 2 \('target'\): duration = 1000000000.0: must be <= MAX_TRAJECTORY_S"):
         plan_move(np.zeros(3), _Q1, KIN, V, A, duration=1e9)
     # the slowest joint limits make even the fastest plan longer than the bound: refused, not MemoryError
     with pytest.raises(ValueError, match=r"would take .* s, more than MAX_TRAJECTORY_S"):
@@ -580,10 +580,10 @@ def test_waypoint_and_plan_validate_quaternions():
         Waypoint([[1.0, 0, 0, 0], [1.0, 0, 0, 0]])
     with pytest.raises(ValueError, match=r"Waypoint\.quat = \['a', 0, 0, 0\]: expected 4 real numbers"):
         Waypoint(["a", 0, 0, 0])
-    with pytest.raises(ValueError, match=r"quat of waypoint \d+ \('b'\) must be finite"):
+    with pytest.raises(ValueError, match=r"quat of waypoint 2 \('b'\) must be finite"):
         plan([Waypoint(_Q0), Waypoint([math.nan, 0, 0, 1], label="b")], KIN, V, A)
     # a quaternion far from unit norm plans (normalised) with a UserWarning naming the waypoint and norm
-    with pytest.warns(UserWarning, match=r"quat of waypoint \d+ \('b'\) = \[2.0, 0.0, 0.0, 0.0\] has norm 2, "
+    with pytest.warns(UserWarning, match=r"quat of waypoint 2 \('b'\) = \[2.0, 0.0, 0.0, 0.0\] has norm 2, "
                                          r"not within 0.001 of 1; normalised"):
         tr = plan([Waypoint(_Q1), Waypoint([2.0, 0, 0, 0], label="b")], KIN, V, A)
     assert np.allclose(tr.joints[-1], 0.0, atol=1e-9)
