@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from gimbalctl import __version__
+from gimbalctl.config import BAUD_RATES
 from gimbalctl.errors import (
     CommError,
     ConfigError,
@@ -49,10 +50,12 @@ CONVENTION = (
     "command line are in degrees, durations in seconds, rates in Hz."
 )
 
-# Baud rates an X-series servo can be set to (Baud Rate item 8 values 0..7) that dynamixel-sdk
-# 4.1.0 can also open (it refuses 4.5 Mbps).
-SUPPORTED_BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
-COMMON_SCAN_BAUDS = (57600, 1_000_000, 115200, 2_000_000, 3_000_000, 4_000_000, 9600)
+# Baud rates an X-series servo can be set to that dynamixel-sdk 4.1.0 can also open: the one list,
+# gimbalctl.config.BAUD_RATES (the config key accepts the same).
+SUPPORTED_BAUDS = BAUD_RATES
+# scan --all-bauds: the same rates, the most likely first
+COMMON_SCAN_BAUDS = tuple(sorted(BAUD_RATES, key=lambda b: (57600, 1_000_000, 115200).index(b)
+                                 if b in (57600, 1_000_000, 115200) else 3))
 
 
 class UsageError(Exception):
@@ -1406,8 +1409,10 @@ def cmd_scan(args: argparse.Namespace) -> int:
         _json_out({"port": config.port, "bauds": bauds, "servos": found, "elapsed_s": elapsed})
         return EXIT_OK
     if not found:
-        _out(f"no servo answered on {config.port} at {', '.join(map(str, bauds))} bps")
-        return EXIT_OK
+        tried = ", ".join(map(str, bauds))
+        hint = "" if set(COMMON_SCAN_BAUDS) <= set(bauds) else "; try --all-bauds"
+        raise CommError(f"no servo answered on {config.port} at {tried} bps (ids {ids[0]}..{ids[-1]})"
+                        f"{hint}")
     _out(f"{'id':>3}  {'model':<12} {'number':>6}  {'firmware':>8}  {'baud':>8}  configured as")
     for f in found:
         fw = "-" if f["firmware"] is None else str(f["firmware"])

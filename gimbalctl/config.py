@@ -27,6 +27,7 @@ goals is done only by the kinematics.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import tomllib
@@ -39,7 +40,7 @@ import numpy as np
 from gimbalctl.errors import ConfigError
 
 __all__ = [
-    "AXES", "MODELS", "ModelSpec", "AxisConfig", "GimbalConfig", "DEFAULTS", "SDK_BAUD_RATES",
+    "AXES", "MODELS", "ModelSpec", "AxisConfig", "GimbalConfig", "DEFAULTS", "SDK_BAUD_RATES", "BAUD_RATES",
     "load_config", "default_config_path",
 ]
 
@@ -48,6 +49,11 @@ AXES = ("pan", "tilt", "roll")
 #: Baud rates that dynamixel-sdk 4.1.0 ``PortHandler.setBaudRate`` accepts (4.5M is refused).
 SDK_BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600,
                   1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000)
+
+#: The one list of usable baud rates (config key ``baud``, the CLI's ``--baud``, ``scan``): the
+#: dynamixel-sdk list restricted to the rates an X-series servo's Baud Rate item (8) can select.
+BAUD_RATES = tuple(b for b in SDK_BAUD_RATES
+                   if b in (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000))
 
 #: 1 Profile Velocity unit = 0.229 rpm = 1.374 deg/s; 1 Profile Acceleration unit = 214.577 rev/min^2
 #: = 21.4577 deg/s^2 (protocol2.md section 2.8).
@@ -131,7 +137,7 @@ DEFAULTS: dict[str, Any] = {
 _NUM = (int, float)
 _TOP_KEYS: dict[str, tuple[tuple[type, ...], str]] = {
     "port": ((str,), "a port string: 'sim://[?bus=FILE&clock=virtual|wall]' or a device path"),
-    "baud": ((int,), f"an integer baud rate, one of {SDK_BAUD_RATES}"),
+    "baud": ((int,), f"an integer baud rate, one of {BAUD_RATES}"),
     "control_rate_hz": (_NUM, "a number of cycles per second, 1 ... 1000"),
     "nominal_rate_dps": (_NUM, "a positive orientation rate in deg/s"),
     "lock_warn_deg": (_NUM, "an angle in degrees, 0 ... 90"),
@@ -215,6 +221,9 @@ class GimbalConfig:
     stall_min_deg: float
     comm_retries: int
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    #: The baud of the file (or the built-in default) before any --baud override: what the servos are
+    #: set to. ``sim://`` builds its simulated servos at this baud, so a wrong --baud finds nothing.
+    file_baud: int | None = None
 
     # -- helpers in radians ------------------------------------------------------------------------
     @property
@@ -303,6 +312,7 @@ def load_config(path: str | os.PathLike | None = None, *, port: str | None = Non
             raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
         _merge(data, file_data, where)
 
+    file_baud = data.get("baud")
     overrides: list[tuple[str, Any, str]] = []
     if port is not None:
         overrides.append(("port", port, "argument port"))
@@ -314,7 +324,10 @@ def load_config(path: str | os.PathLike | None = None, *, port: str | None = Non
         _check_type(f"{who}", key, value, _TOP_KEYS[key])
         data[key] = value
 
-    return _build(data, where, source)
+    cfg = _build(data, where, source)
+    if isinstance(file_baud, int) and not isinstance(file_baud, bool) and file_baud in BAUD_RATES:
+        cfg = dataclasses.replace(cfg, file_baud=file_baud)
+    return cfg
 
 
 # -- validation ------------------------------------------------------------------------------------
@@ -366,8 +379,9 @@ def _build(data: dict, where: str, source: Path | None) -> GimbalConfig:
     for key in _TOP_KEYS:
         if key != "axes":
             _check_type(where, key, data[key], _TOP_KEYS[key])
-    if data["baud"] not in SDK_BAUD_RATES:
-        raise _bad(where, "baud", data["baud"], f"one of the dynamixel-sdk baud rates {SDK_BAUD_RATES}")
+    if data["baud"] not in BAUD_RATES:
+        raise _bad(where, "baud", data["baud"], f"one of the dynamixel-sdk baud rates an X-series servo "
+                   f"supports {BAUD_RATES}")
     if not (1.0 <= data["control_rate_hz"] <= 1000.0):
         raise _bad(where, "control_rate_hz", data["control_rate_hz"], "1 ... 1000 Hz")
     if not data["nominal_rate_dps"] > 0:

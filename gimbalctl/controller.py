@@ -182,7 +182,9 @@ class Gimbal:
         self._signs = np.array([a.direction for a in config.axis_list], dtype=float)
         self._closed = False
         self.settle_s = 1.0
-        self.settle_tol_deg = 0.02
+        # > half a tick (0.044 deg: a goal not on a tick cannot be reached closer) plus margin, else
+        # every such move waited the whole settle_s
+        self.settle_tol_deg = 0.06
 
     # -- lifecycle ---------------------------------------------------------------------------------
     @classmethod

@@ -179,7 +179,8 @@ def build_sim_bus(config: GimbalConfig, clock=None, bus_file: str | os.PathLike 
     """The simulated bus behind ``sim://`` and ``gimbalctl sim``: ``(sim.SimulatedBus, description)``.
 
     From ``bus_file`` (a ``config/sim_bus.toml``-style file) if given, else one virtual servo per
-    configured axis (its id, model and the config's baud) standing at the gimbal's zero: joints 0,
+    configured axis (its id, model and the config FILE's baud, ``config.file_baud``: not a ``--baud``
+    override, so a wrong override finds no servo, as on hardware) standing at the gimbal's zero: joints 0,
     through ``GimbalKinematics.to_servo`` (the one place for directions and zero offsets). ``clock``:
     a sim clock (None: the simulator's wall clock). Raises ConfigError naming the file if it is missing
     or the simulator cannot read it.
@@ -198,7 +199,8 @@ def build_sim_bus(config: GimbalConfig, clock=None, bus_file: str | os.PathLike 
             raise ConfigError(f"simulated bus file {str(path)!r}: {type(exc).__name__}: {exc}; expected a "
                               f"simulated-bus TOML file such as config/sim_bus.toml") from exc
     ticks = rad_to_ticks(config.kinematics().to_servo([0.0, 0.0, 0.0]))
-    specs = [sim.ServoSpec(id=ax.id, model=ax.model, position_ticks=int(t), baud=config.baud)
+    servo_baud = config.file_baud if getattr(config, "file_baud", None) else config.baud
+    specs = [sim.ServoSpec(id=ax.id, model=ax.model, position_ticks=int(t), baud=servo_baud)
              for ax, t in zip(config.axis_list, ticks)]
     return sim.SimulatedBus(specs, clock=clock), "simulated gimbal from the configuration"
 
@@ -211,8 +213,9 @@ def _open_sim(port: str, baud: int, config: GimbalConfig) -> OpenedPort:
 
     clock = sim.SimClock() if opts.get("clock") == "virtual" else sim.WallClock()
     if "bus" in opts and not Path(opts["bus"]).is_file():
-        raise PortOpenError(f"port {port!r}: bus file {opts['bus']!r} not found; expected a "
-                            f"simulated-bus TOML file such as config/sim_bus.toml")
+        # a missing file is a configuration error (exit 3) like an unreadable one, naming the file
+        raise ConfigError(f"port {port!r}: simulated bus file {opts['bus']!r} not found; expected a "
+                          f"simulated-bus TOML file such as config/sim_bus.toml")
     bus, what = build_sim_bus(config, clock, opts.get("bus"))
 
     handler_cls = type("SimPortHandlerDeliberate", (DeliberateTimeout, SimPortHandler), {})

@@ -56,7 +56,6 @@ def test_decode_hardware_error_bits():
     ("sim://?clock=fast", r"clock = 'fast'; expected 'virtual' or 'wall'.*sim://\[\?bus=FILE\]"),
     ("sim://?colour=red", r"unknown option 'colour'; expected sim://"),
     ("sim://host/path", r"expected sim://\[\?bus=FILE\]"),
-    ("sim://?bus=/nonexistent/bus.toml", r"bus file '/nonexistent/bus.toml' not found"),
     ("tcp://localhost:1234", r"unknown scheme"),
     ("/dev/ttyDOESNOTEXIST0", r"'/dev/ttyDOESNOTEXIST0': cannot open at 1000000 bps"),
 ])
@@ -67,6 +66,11 @@ def test_bad_port_strings(gimbal_config, port, pattern):
 
 def test_unreadable_sim_bus_file_is_a_config_error_naming_it(gimbal_config, tmp_path):
     from gimbalctl.errors import ConfigError
+
+    # review 2 #9: a missing bus file is a ConfigError naming it too (exit 3), not a PortOpenError
+    with pytest.raises(ConfigError, match=r"bus file '/nonexistent/bus.toml' not found") as ei:
+        ports.open_port("sim://?bus=/nonexistent/bus.toml", 1_000_000, gimbal_config)
+    assert not isinstance(ei.value, PortOpenError)
 
     bad = tmp_path / "broken_bus.toml"
     bad.write_text("[[servo]]\nid = 'x'\n")
@@ -660,3 +664,30 @@ def test_hold_never_clips_a_servo_outside_its_limits(tmp_path, monkeypatch):
     present = s.read_item("Present Position")
     g.close()
     assert all(abs(goal - present) <= 3 for _, goal in s.goal_history[n:])
+
+
+@pytest.mark.parametrize("kind, torque_off", [("input_voltage", False), ("encoder", False),
+                                              ("overload", True), ("overheating", True)])
+def test_hardware_error_text_follows_the_shutdown_mask(virtual_config, kind, torque_off):
+    """Review 2 #5: bits outside the Shutdown mask (default 52 = 0x34) do not switch torque off."""
+    with ServoBus(virtual_config, port="sim://?clock=virtual") as b:
+        assert b.read(1, "Shutdown") == 52
+        b.sim_bus.faults.hardware_error(1, kind)
+        with pytest.raises(ServoHardwareError) as ei:
+            b.raise_if_hardware_error(1)
+        msg = str(ei.value)
+        assert ("torque is off until the servo is rebooted" in msg) == torque_off, msg
+        assert ("torque stays on" in msg) == (not torque_off), msg
+
+
+def test_silent_servo_at_connect_names_its_axis_in_attributes(virtual_config):
+    """Review 2 #9: the CommTimeoutError for a silent servo carries .axis / .servo_id, not only text."""
+    b = ServoBus(virtual_config, port="sim://?clock=virtual").open(connect=False)
+    try:
+        b.sim_bus.faults.disconnect(2)
+        with pytest.raises(CommTimeoutError) as ei:
+            b.connect()
+        assert ei.value.axis == "tilt" and ei.value.servo_id == 2
+        assert "--all-bauds" in str(ei.value)
+    finally:
+        b.close()

@@ -354,8 +354,41 @@ def test_scan_subprocess():
 
 
 def test_scan_other_baud_finds_nothing(capsys):
-    assert cli.main(["--port", VPORT, "scan", "--ids", "1-3", "--baud", "57600"]) == 0
-    assert "no servo answered" in capsys.readouterr().out
+    # review 2 #9: nothing found is a communication failure (exit 4) with the --all-bauds hint
+    assert cli.main(["--port", VPORT, "scan", "--ids", "1-3", "--baud", "57600"]) == 4
+    err = capsys.readouterr().err
+    assert "no servo answered" in err and "57600" in err and "try --all-bauds" in err
+
+
+def test_wrong_global_baud_against_the_simulator_finds_nothing(capsys):
+    """Review 2 #3: sim:// builds its servos at the config FILE's baud, so --baud 57600 cannot answer."""
+    assert cli.main(["--port", VPORT, "--baud", "57600", "status"]) == 4
+    err = capsys.readouterr().err
+    assert "does not answer" in err and "57600" in err and "gimbalctl scan --all-bauds" in err
+    assert cli.main(["--port", VPORT, "--baud", "1000000", "status"]) == 0
+
+
+def test_cli_and_config_share_one_baud_list():
+    """Review 2 #9: one list (the SDK's, restricted to X-series rates) for --baud, scan and the config."""
+    from gimbalctl.config import BAUD_RATES, SDK_BAUD_RATES, load_config
+    from gimbalctl.errors import ConfigError
+
+    assert BAUD_RATES == (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
+    assert set(BAUD_RATES) <= set(SDK_BAUD_RATES)
+    assert set(cli.COMMON_SCAN_BAUDS) == set(BAUD_RATES) == set(cli.SUPPORTED_BAUDS)
+    with pytest.raises(ConfigError, match="921600"):
+        load_config(None, baud=921600, env={})              # an SDK rate no X-series servo has
+    assert cli.main(["--baud", "921600", "status"]) == 2
+
+
+def test_goto_off_tick_does_not_wait_the_whole_settle(capsys):
+    """Review 2 #4: a goal not on a tick is at best half a tick (0.044 deg) away: the settle tolerance
+    is above that, so goto --euler 90,30,0 --duration 2 takes < 2.2 s (it took 3 s: 1 s of settle)."""
+    import json
+
+    assert cli.main(["--port", VPORT, "--json", "goto", "--euler", "90,30,0", "--duration", "2"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["elapsed_s"] < 2.2, s
 
 
 def test_goto_subprocess_euler():
