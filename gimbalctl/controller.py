@@ -607,12 +607,20 @@ class Gimbal:
         wt = np.asarray(getattr(trajectory, "waypoint_times", [0.0, trajectory.duration]), float)
         if not ctx.play_t:
             return []
+        quats = getattr(trajectory, "quats", None)
+        if quats is not None and np.isnan(np.asarray(quats, float)).any():
+            # a joint-space plan made without kinematics= (plan_joint_move) has NaN quats: the
+            # waypoints' orientations come from its joints through this gimbal's kinematics
+            def sample_quat(t_s):
+                return self.kinematics.forward(np.asarray(trajectory.sample(t_s), float))
+        else:
+            sample_quat = trajectory.sample_quat
         t = np.asarray(ctx.play_t)
         q = np.asarray(ctx.play_q)
         j = np.asarray(ctx.play_j)
         out = []
         for i, tw in enumerate(wt):
-            qw = trajectory.sample_quat(float(tw))
+            qw = sample_quat(float(tw))
             before = 0.5 * (tw - wt[i - 1]) if i > 0 else ctx.period
             after = 0.5 * (wt[i + 1] - tw) if i + 1 < len(wt) else np.inf
             lo, hi = tw - min(before, 0.5) - 1e-9, tw + min(after, 0.5) + 1e-9

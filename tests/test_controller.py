@@ -22,9 +22,16 @@ def q_of(pan_deg, tilt_deg, roll_deg):
     return euler_to_quat(np.radians([pan_deg, tilt_deg, roll_deg]), "ZYX")
 
 
+def expected_limits_ticks(ax):
+    """(lo, hi) goal ticks of one axis, computed here from the config's degrees (not with the code under
+    test): servo deg = direction * joint deg + zero_deg, 4096 ticks a turn, tick 2048 = 0 deg, inward."""
+    ends = sorted(ax.direction * d + ax.zero_deg for d in (ax.min_deg, ax.max_deg))
+    return (math.ceil(ends[0] * 4096 / 360 + 2048 - 1e-9), math.floor(ends[1] * 4096 / 360 + 2048 + 1e-9))
+
+
 def goals_within_limits(g: Gimbal) -> None:
     for ax in g.config.axis_list:
-        lo, hi = ax.servo_limits_ticks()
+        lo, hi = expected_limits_ticks(ax)
         hist = g.sim_bus.servo(ax.id).goal_history
         assert hist, ax.name
         ticks = np.array([t for _, t in hist])
@@ -482,3 +489,56 @@ def test_reversed_and_offset_axes_move_with_every_goal_within_servo_limits(tmp_p
             servo_deg = np.degrees(g.kinematics.to_servo(full)[:, k])
             assert lo == math.ceil(2048 + servo_deg.min() * 4096 / 360 - 1e-9)
             assert hi == math.floor(2048 + servo_deg.max() * 4096 / 360 + 1e-9)
+
+
+# -- review 2 -----------------------------------------------------------------------------------------
+
+def test_expected_limits_are_computed_independently_and_agree(virtual_config, tmp_path):
+    """The test's own limits (config degrees, direction, zero) equal the bus's on a reversed, offset axis."""
+    from gimbalctl.config import load_config
+
+    text = (tmp_path / "x").parent.joinpath("g.toml")
+    src = virtual_config.source.read_text()
+    src = src.replace("direction = 1", "direction = -1", 1).replace("zero_deg = 0.0", "zero_deg = 12.5", 1)
+    text.write_text(src)
+    cfg = load_config(text, port="sim://?clock=virtual", env={})
+    pan = cfg.axes["pan"]
+    assert pan.direction == -1 and pan.zero_deg == 12.5
+    # -720 .. 720 reversed and shifted by 12.5 deg: -707.5 .. 732.5 deg
+    assert expected_limits_ticks(pan) == (math.ceil(-707.5 * 4096 / 360 + 2048),
+                                          math.floor(732.5 * 4096 / 360 + 2048))
+    for ax in cfg.axis_list:
+        assert expected_limits_ticks(ax) == ax.servo_limits_ticks(), ax.name
+
+
+def test_trajectory_planned_for_wider_limits_is_refused_and_sends_nothing(sim_gimbal):
+    """Review 2 #8: a trajectory planned with WIDER limits than the gimbal's (roll to 175 deg, the gimbal
+    allows 170) is refused by execute before anything moves: goal_history is unchanged."""
+    from gimbalctl.kinematics import GimbalKinematics
+    from gimbalctl.trajectory import plan_joint_move
+
+    g = sim_gimbal
+    k = g.kinematics
+    wide = GimbalKinematics(lower_rad=k.lower_rad - 0.5, upper_rad=k.upper_rad + 0.5)
+    assert math.degrees(k.upper_rad[2]) < 175.0
+    traj = plan_joint_move(g.joints(), np.radians([0.0, 0.0, 175.0]), g.config.max_velocity_rad_s(),
+                           g.config.max_accel_rad_s2(), kinematics=wide)
+    before = {i: list(g.sim_bus.servo(i).goal_history) for i in (1, 2, 3)}
+    with pytest.raises(UnreachableError, match="roll"):
+        g.execute(traj)
+    assert {i: list(g.sim_bus.servo(i).goal_history) for i in (1, 2, 3)} == before
+
+
+def test_execute_joint_move_planned_without_kinematics(sim_gimbal):
+    """Review 2 #6: plan_joint_move without kinematics= has NaN quats; execute takes the waypoint
+    orientations from the joints through the gimbal's kinematics instead of raising after the move."""
+    from gimbalctl.trajectory import plan_joint_move
+
+    g = sim_gimbal
+    traj = plan_joint_move(g.joints(), np.radians([30.0, 10.0, -5.0]), g.config.max_velocity_rad_s(),
+                           g.config.max_accel_rad_s2())
+    assert np.isnan(np.asarray(traj.quats, float)).any()
+    res = g.execute(traj)
+    assert res.waypoint_errors_deg and all(np.isfinite(res.waypoint_errors_deg))
+    assert res.waypoint_errors_deg[-1] < 0.2
+    assert np.degrees(g.joints()) == pytest.approx([30.0, 10.0, -5.0], abs=0.1)
