@@ -59,7 +59,9 @@ class LockWindow:
 class LockReport:
     """Gimbal-lock analysis of one plan.
 
-    min_margin_rad: smallest lock margin along the plan (rad); min_margin_time_s: when (s from start);
+    min_margin_rad: smallest lock margin along the plan (rad); min_margin_time_s: when (s from start): the
+    FIRST time the plan comes within MIN_MARGIN_TOL_RAD of that minimum (a path that passes equally close
+    twice reports the first pass, not whichever sample happens to be a hair closer);
     windows: list of LockWindow (t_start_s, t_end_s, min_margin_rad, peak_joint_rates (3,) rad/s) inside
     threshold_rad; policy: the on_lock policy applied; avoided: True when "avoid" replanned a detour;
     max_deviation_rad: largest orientation deviation from the requested path that the detour accepted
@@ -135,6 +137,27 @@ class LockReport:
         return msg
 
 
+#: Margins within this (rad, 0.0006 deg: below the 0.001 deg the messages show) of the minimum count as
+#: reaching it, for min_margin_time_s.
+MIN_MARGIN_TOL_RAD = 1e-5
+
+
+def first_time_near_min(times, margins, tol_rad: float = MIN_MARGIN_TOL_RAD):
+    """(min margin, time of the first pass at it) of samples times (N,) s, margins (N,) rad, in any order.
+
+    The first pass is the earliest run of consecutive samples (in time) within tol_rad of the minimum; its
+    time is that of the run's smallest margin (the bottom of the first approach, not its leading edge)."""
+    t = np.asarray(times, dtype=float).reshape(-1)
+    m = np.asarray(margins, dtype=float).reshape(-1)
+    order = np.argsort(t, kind="stable")
+    t, m = t[order], m[order]
+    lo = float(m.min())
+    near = m <= lo + tol_rad
+    a = int(np.argmax(near))
+    b = a + (int(np.argmin(near[a:])) if not near[a:].all() else len(near) - a)
+    return lo, float(t[a + int(np.argmin(m[a:b]))])
+
+
 def analyse(times, joints, joint_velocities, kinematics, threshold_rad: float) -> LockReport:
     """Lock analysis of a sampled plan: times (N,) s, joints (N,3) rad, joint_velocities (N,3) rad/s.
 
@@ -144,8 +167,8 @@ def analyse(times, joints, joint_velocities, kinematics, threshold_rad: float) -
     t = np.asarray(times, dtype=float)
     m = np.asarray(kinematics.lock_margin(np.asarray(joints, dtype=float)), dtype=float)
     v = np.abs(np.asarray(joint_velocities, dtype=float))
-    k = int(np.argmin(m))
-    report = LockReport(min_margin_rad=float(m[k]), min_margin_time_s=float(t[k]), threshold_rad=threshold_rad)
+    lo, t_lo = first_time_near_min(t, m)
+    report = LockReport(min_margin_rad=lo, min_margin_time_s=t_lo, threshold_rad=threshold_rad)
     inside = m < threshold_rad
     if not inside.any():
         return report

@@ -1369,9 +1369,11 @@ def _finish_lock(traj, kinematics, threshold, on_lock, extra, dense):
     if dense is not None and dense[2] is not None:
         node_t, nj, nv = dense
         rep_d = _lock.analyse(node_t, nj, nv, kinematics, threshold)
-        if rep_d.min_margin_rad < rep.min_margin_rad:
-            rep.min_margin_rad = rep_d.min_margin_rad
-            rep.min_margin_time_s = rep_d.min_margin_time_s
+        # the minimum over both sample sets, reported at the first time either comes within
+        # MIN_MARGIN_TOL_RAD of it (equal passes: the first, not the one a grid hit a hair closer)
+        rep.min_margin_rad, rep.min_margin_time_s = _lock.first_time_near_min(
+            np.concatenate([traj.times, node_t]),
+            np.concatenate([kinematics.lock_margin(traj.joints), kinematics.lock_margin(nj)]))
         if rep_d.windows:
             rep.windows = rep_d.windows if len(rep_d.windows) >= len(rep.windows) else rep.windows
             # peak rates: the larger of dense-node and output estimates in each window

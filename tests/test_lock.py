@@ -237,3 +237,38 @@ def test_lock_warning_ends_with_the_ways_around_it_that_apply():
         plan_move(KIN.inverse(pass_quat(1, 60.0)), pass_quat(1, 89.0), KIN, V, A, lock_warn_rad=THRESH)
     assert str(rec[0].message).endswith("to avoid: move waypoint(s) 2 ('target') to |tilt| <= 75.0 deg (no plan "
                                         "keeps the margin at a waypoint inside it)")
+
+
+# -------------------------------------------------------- when the minimum is reported (review 2, item 4)
+def test_minimum_reported_at_the_first_pass_not_a_hair_closer_later_one():
+    # two equal dips to 3 deg of margin at t = 1 and t = 3; the later sample is 1e-7 rad closer
+    t = np.linspace(0.0, 4.0, 4001)
+    margin = math.radians(3.0) + 0.5 * np.minimum((t - 1.0) ** 2, (t - 3.0) ** 2)
+    margin[3000] -= 1e-7
+    joints = np.zeros((len(t), 3))
+    joints[:, 1] = math.pi / 2 - margin                    # lock_margin = pi/2 - |tilt|
+    rep = analyse(t, joints, np.zeros_like(joints), KIN, THRESH)
+    assert rep.min_margin_rad == pytest.approx(math.radians(3.0) - 1e-7, abs=1e-12)
+    assert rep.min_margin_time_s == pytest.approx(1.0, abs=1e-9)       # the bottom of the first dip
+    # a genuinely closer later pass (beyond the tolerance) is the one reported
+    margin[3000] -= 1e-3
+    joints[:, 1] = math.pi / 2 - margin
+    assert analyse(t, joints, np.zeros_like(joints), KIN, THRESH).min_margin_time_s == pytest.approx(3.0)
+
+
+def test_near_lock_file_reports_its_first_approach():
+    from pathlib import Path
+
+    from gimbalctl.config import load_config
+    from gimbalctl.trajfile import load_trajectory
+    root = Path(__file__).resolve().parents[1]
+    cfg = load_config(root / "config" / "gimbal.toml", env={})
+    spec = load_trajectory(root / "config" / "trajectories" / "near_lock.toml")
+    with pytest.warns(GimbalLockWarning, match=r"within 3\.000 deg of tilt = \+-90 deg at t = 0\.7\d\d s"):
+        tr = plan(spec.waypoints, cfg.kinematics(), cfg.max_velocity_rad_s(), cfg.max_accel_rad_s2(),
+                  interpolation=spec.interpolation, lock_warn_rad=cfg.lock_warn_rad)
+    first = tr.lock.windows[0]
+    assert first.t_start_s < tr.lock.min_margin_time_s < first.t_end_s
+    # the first slerp's pass is symmetric in time: its bottom is mid-window (independently: 0.748 s)
+    assert tr.lock.min_margin_time_s == pytest.approx(0.748, abs=0.005)
+    assert math.degrees(tr.lock.min_margin_rad) == pytest.approx(3.0, abs=1e-3)
