@@ -1438,6 +1438,10 @@ def plan_joint_move(start_joints, target_joints, max_velocity, max_accel, *, sam
             ta = math.sqrt(1.0 / as_)
             vs = as_ * ta
             T = 2.0 * ta
+        if not T <= MAX_TRAJECTORY_S:
+            raise ValueError(f"plan_joint_move: the move would take {T:.6g} s, more than MAX_TRAJECTORY_S = "
+                             f"{MAX_TRAJECTORY_S:g} s (24 h): max_velocity = {V.tolist()} rad/s, max_accel = "
+                             f"{A.tolist()} rad/s^2 are too small for this move")
         M = max(2, int(math.ceil(T / sample_dt - 1e-9)) + 1)
         times = np.linspace(0.0, T, M)
         t = times

@@ -591,3 +591,13 @@ def test_waypoint_and_plan_validate_quaternions():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         plan([Waypoint(_Q1), Waypoint([1.0005, 0, 0, 0])], KIN, V, A)
+
+
+def test_plan_joint_move_bounded_by_max_trajectory_s():
+    # goto --euler --duration 1e9 scales the limits down until the move takes 1e9 s: refused, not MemoryError
+    c = 1e9 / 0.5
+    with pytest.raises(ValueError, match=r"plan_joint_move: the move would take [\d.]+e\+08 s, more than "
+                                         r"MAX_TRAJECTORY_S = 86400 s"):
+        plan_joint_move(np.zeros(3), np.radians([10.0, 0, 0]), V / c, A / (c * c))
+    tr = plan_joint_move(np.zeros(3), np.radians([10.0, 0, 0]), V / 1000, A / 1e6)
+    assert 0 < tr.duration < 86400
