@@ -41,6 +41,13 @@ Pipeline of :func:`plan`:
 5. **Output** on a uniform time grid (spacing <= sample_dt) with joints, velocities and accelerations
    evaluated analytically from q(s) and s(t), verified against the limits (and replanned with slightly
    reduced limits if the discretisation let a sample exceed them by more than 1e-6 relative).
+
+Inputs are checked first (ValueError naming the waypoint, the key and the value): every quat a finite,
+non-zero 4-vector (normalised; a UserWarning when its norm is more than NORM_TOLERANCE from 1, the rule
+the trajectory files and ``Gimbal.move_to`` share through :func:`unit_quat`); t finite, >= 0 and
+increasing; duration finite and > 0, not on the first waypoint; no time, duration or planned total beyond
+MAX_TRAJECTORY_S (24 h). Messages count waypoints from 1 as the files do, and segment k goes from
+waypoint k to waypoint k + 1.
 """
 
 from __future__ import annotations
