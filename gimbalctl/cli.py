@@ -435,7 +435,11 @@ def build_parser() -> argparse.ArgumentParser:
     tgt.add_argument("--quat", metavar="W,X,Y,Z",
                      help="target quaternion, scalar first (normalised if not unit; zero/NaN refused)")
     tgt.add_argument("--euler", metavar="PAN,TILT,ROLL",
-                     help="target as pan,tilt,roll in degrees, R = Rz(pan) Ry(tilt) Rx(roll)")
+                     help="target as pan,tilt,roll in degrees, R = Rz(pan) Ry(tilt) Rx(roll): an "
+                          "orientation, reached by the shortest rotation within the limits. With an "
+                          "extended-position (multi-turn) pan and |PAN| > 180 these exact joints are the "
+                          "target instead (straight line in joint space: --euler 800,0,0 goes to pan "
+                          "800, not 80; refused if outside the limits)")
     p.add_argument("--duration", metavar="S", type=_positive_float("duration"), default=None,
                    help="requested duration in seconds (stretched if the servo limits need more)")
     p.add_argument("--on-lock", choices=("warn", "error", "avoid"), default=None,
@@ -691,6 +695,36 @@ def _target_quat(args: argparse.Namespace):
     return np.asarray(chain_quat_from_euler_rad(*np.radians([pan, tilt, roll])), dtype=float)
 
 
+def _euler_joint_move(g, start, euler_deg, duration, config):
+    """--euler with a multi-turn pan: a joint-space move to exactly these joints (whole pan turns kept),
+    slowed (velocity / c, acceleration / c^2) to take ``duration`` when that is longer. UnreachableError
+    naming the joint if they are outside the limits."""
+    import numpy as np
+
+    from gimbalctl.trajectory import plan_joint_move
+
+    target = np.radians(np.asarray(euler_deg, dtype=float))
+    kin = g.kinematics
+    for k, name in enumerate(AXES):
+        if not (kin.lower_rad[k] - 1e-9 <= target[k] <= kin.upper_rad[k] + 1e-9):
+            ax = g.config.axes[name]
+            raise UnreachableError(f"--euler: {name} = {euler_deg[k]:g} deg is outside the configured "
+                                   f"limits {ax.min_deg:g} ... {ax.max_deg:g} deg; nothing was sent")
+    vmax, amax = g.config.max_velocity_rad_s(), g.config.max_accel_rad_s2()
+    traj = plan_joint_move(start, target, vmax, amax, kinematics=kin)
+    if duration is not None and traj.duration < duration and traj.duration > 0:
+        c = duration / traj.duration
+        traj = plan_joint_move(start, target, vmax / c, amax / (c * c), kinematics=kin)
+    lock = getattr(traj, "lock", None)
+    if lock is not None and lock.min_margin_rad < config.lock_warn_rad:
+        if config.on_lock == "error":
+            raise GimbalLockRefused(f"--euler {','.join(f'{v:g}' for v in euler_deg)}: {lock.warn_message()}")
+        import warnings
+
+        warnings.warn(lock.warn_message(), GimbalLockWarning, stacklevel=2)
+    return traj
+
+
 def cmd_goto(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -700,9 +734,15 @@ def cmd_goto(args: argparse.Namespace) -> int:
 
     with _connect(config) as g:
         start = np.asarray(g.planning_joints(), dtype=float)   # a servo a tick past a limit is on it
-        traj = plan_move(start, target, g.kinematics, config.max_velocity_rad_s(),
-                         config.max_accel_rad_s2(), duration=args.duration,
-                         on_lock=config.on_lock, lock_warn_rad=config.lock_warn_rad)
+        euler = parse_euler_deg(args.euler) if args.euler is not None else None
+        if (euler is not None and abs(euler[0]) > 180.0
+                and config.axes["pan"].operating_mode == "extended_position"):
+            traj = _euler_joint_move(g, start, euler, args.duration, config)
+        else:
+            traj = plan_move(start, target, g.kinematics, config.max_velocity_rad_s(),
+                             config.max_accel_rad_s2(), duration=args.duration,
+                             on_lock=config.on_lock, lock_warn_rad=config.lock_warn_rad)
+        g.check_reachable(traj.joints, "goto")   # refused before "moving to ..." is printed
         # Any GimbalLockWarning has been printed by now: before the move starts.
         if not _want_json(args):
             _plan_notes(traj)

@@ -273,6 +273,12 @@ class Gimbal:
         self.bus.reboot(axis, torque_on=False)
 
     # -- limits ------------------------------------------------------------------------------------
+    def check_reachable(self, joints, what: str = "trajectory") -> None:
+        """Raise UnreachableError (nothing sent) if any joint sample (..., 3) rad needs a goal outside
+        the limits (joint limits and servo-space tick limits, incl. a connection's restriction); the
+        same check execute() makes first. For callers that want to report only once it passes."""
+        self._check_reachable(joints, what)
+
     def _check_reachable(self, joints, what: str) -> None:
         """Raise UnreachableError (nothing sent) if any joint sample (..., 3) needs a goal outside the limits."""
         j = np.asarray(joints, float).reshape(-1, 3)

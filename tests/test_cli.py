@@ -1007,3 +1007,36 @@ def test_play_large_joint_space_bridge_is_one_warning_line(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if "the slerp leaves the roll limits" in ln]
     assert len(lines) == 1 and lines[0].startswith("warning: segment 1 (waypoint 0 ('a') -> 1 ('b'))"), r.stderr
+
+
+def test_goto_euler_keeps_whole_pan_turns(capsys):
+    """Review 2 #7: with the multi-turn pan, --euler 700,0,0 goes to pan 700 (it used to reach -20:
+    the angles went through a quaternion); 800 (beyond +-720) is refused, nothing sent."""
+    import json
+
+    assert cli.main(["--port", VPORT, "--json", "goto", "--euler", "700,10,0"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["final_joints_deg"]["pan"] == pytest.approx(700.0, abs=0.1)
+    assert s["final_joints_deg"]["tilt"] == pytest.approx(10.0, abs=0.1)
+    assert cli.main(["--port", VPORT, "goto", "--euler", "800,0,0"]) == 6
+    err = capsys.readouterr().err
+    assert "pan = 800 deg is outside the configured limits -720 ... 720" in err
+    assert "moving to" not in err
+
+
+def test_goto_prints_moving_to_only_after_the_checks_pass(monkeypatch, capsys):
+    """Review 2 #9: a move execute() refuses (here: pan restricted to one turn on a freshly booted servo
+    whose turn count the port does not know) prints no "moving to ..." line."""
+    import dataclasses
+
+    from gimbalctl import ports
+
+    sim_opener = ports._SCHEMES["sim://"]
+    monkeypatch.setitem(ports._SCHEMES, "sim://", lambda *a: dataclasses.replace(
+        sim_opener(*a), turn_count_known=False))
+    assert cli.main(["--port", VPORT, "goto", "--euler", "500,0,0"]) == 6
+    err = capsys.readouterr().err
+    assert "restricted to one turn" in err and "nothing was sent" in err
+    assert "moving to" not in err
+    assert cli.main(["--port", VPORT, "goto", "--euler", "300,0,0"]) == 0
+    assert "moving to pan 300.00" in capsys.readouterr().err

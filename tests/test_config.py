@@ -176,3 +176,13 @@ def test_xl430_is_accepted_with_its_own_speed(tmp_path):
     p = _write(tmp_path, '[axes.roll]\nmodel = "XL430-W250"\nmax_velocity_dps = 330.0\n')
     c = load_config(p, env={})
     assert c.axes["roll"].model_spec.model_number == 1060
+
+
+def test_shipped_config_comment_states_the_extended_turn_limit_gimbalctl_enforces():
+    """Review 2 #9: the comment said +-256 turns (the servo's range); gimbalctl allows +-31."""
+    from gimbalctl.config import EXTENDED_SAFE_TICKS, TICKS_PER_TURN
+
+    text = GIMBAL_TOML.read_text()
+    turns = EXTENDED_SAFE_TICKS // TICKS_PER_TURN
+    assert f"within +-{turns} turns" in text
+    assert "(+-256 turns; pan only)" not in text
