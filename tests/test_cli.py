@@ -1006,7 +1006,7 @@ def test_play_large_joint_space_bridge_is_one_warning_line(tmp_path):
     r = run_cli("--port", VPORT, "play", str(f))
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if "the slerp leaves the roll limits" in ln]
-    assert len(lines) == 1 and lines[0].startswith("warning: segment 1 (waypoint 0 ('a') -> 1 ('b'))"), r.stderr
+    assert len(lines) == 1 and lines[0].startswith("warning: segment 1 (waypoint 1 ('a') -> 2 ('b'))"), r.stderr
 
 
 def test_goto_euler_keeps_whole_pan_turns(capsys):
