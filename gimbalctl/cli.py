@@ -225,6 +225,11 @@ def _positive_float(name: str) -> Callable[[str], float]:
             raise argparse.ArgumentTypeError(f"invalid {name} {text!r}: expected a number") from None
         if not math.isfinite(value) or value <= 0:
             raise argparse.ArgumentTypeError(f"invalid {name} {text!r}: expected a finite number > 0")
+        from gimbalctl.trajectory import MAX_TRAJECTORY_S
+
+        if name == "duration" and value > MAX_TRAJECTORY_S:
+            raise argparse.ArgumentTypeError(f"invalid duration {text!r}: expected 0 < duration <= "
+                                             f"{MAX_TRAJECTORY_S:g} s (24 h)")
         return value
     conv.__name__ = name
     return conv

@@ -334,21 +334,9 @@ class Gimbal:
         Raises ValueError naming ``q`` for anything else, and UnreachableError before anything moves if
         ``q`` needs joints outside the limits.
         """
-        from gimbalctl.rotation import validate_quat
-        from gimbalctl.trajectory import plan_move
+        from gimbalctl.trajectory import plan_move, unit_quat
 
-        q = validate_quat(q, name="q")
-        if q.shape != (4,):
-            raise ValueError(f"q must be one quaternion, shape (4,) scalar-first (w, x, y, z); got shape "
-                             f"{q.shape}")
-        norm = float(np.linalg.norm(q))
-        if norm < 1e-9:
-            raise ValueError(f"q = {q.tolist()}: norm {norm:.3g} is not a rotation; expected a "
-                             f"non-zero quaternion (w, x, y, z)")
-        if abs(norm - 1.0) > 1e-3:
-            warnings.warn(f"move_to: q = {q.tolist()} has norm {norm:.6g}, not within 0.001 of 1; "
-                          f"normalised", UserWarning, stacklevel=2)
-        q = q / norm
+        q = unit_quat(q, "move_to: q", stacklevel=2)
         start = self._planning_joints(self.joints())
         traj = plan_move(start, q, self.kinematics, self._vmax, self._amax, duration=duration,
                          on_lock=self.config.on_lock, lock_warn_rad=self.config.lock_warn_rad)

@@ -1040,3 +1040,11 @@ def test_goto_prints_moving_to_only_after_the_checks_pass(monkeypatch, capsys):
     assert "moving to" not in err
     assert cli.main(["--port", VPORT, "goto", "--euler", "300,0,0"]) == 0
     assert "moving to pan 300.00" in capsys.readouterr().err
+
+
+def test_goto_duration_beyond_a_day_is_a_usage_error_not_a_crash(capsys):
+    # a duration of 1e9 s used to reach the planner and die allocating a 745 GiB sample grid
+    rc = cli.main(["--port", "sim://?clock=virtual", "goto", "--euler", "10,0,0", "--duration", "1e9"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "invalid duration '1e9': expected 0 < duration <= 86400 s" in err
