@@ -217,6 +217,12 @@ def _baud(text: str) -> int:
     return value
 
 
+def _add_on_lock(p: argparse.ArgumentParser) -> None:
+    """The --on-lock option of the commands that plan (goto, plan, play)."""
+    p.add_argument("--on-lock", choices=("warn", "error", "avoid"), default=None,
+                   help="gimbal-lock policy (default: the config's on_lock)")
+
+
 def _positive_float(name: str) -> Callable[[str], float]:
     def conv(text: str) -> float:
         try:
@@ -447,8 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "800, not 80; refused if outside the limits)")
     p.add_argument("--duration", metavar="S", type=_positive_float("duration"), default=None,
                    help="requested duration in seconds (stretched if the servo limits need more)")
-    p.add_argument("--on-lock", choices=("warn", "error", "avoid"), default=None,
-                   help="gimbal-lock policy (default: the config's on_lock)")
+    _add_on_lock(p)
     _add_common(p, with_json=True)
     p.set_defaults(func=cmd_goto)
 
@@ -460,8 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
             "(needs matplotlib: pip install 'gimbalctl[plot]').")
     p.add_argument("file", metavar="FILE", help="trajectory file (.toml or .csv)")
     p.add_argument("--plot", metavar="OUT.png", default=None, help="write a plot to this image file")
-    p.add_argument("--on-lock", choices=("warn", "error", "avoid"), default=None,
-                   help="gimbal-lock policy (default: the config's on_lock)")
+    _add_on_lock(p)
     _add_common(p, with_json=True)
     p.set_defaults(func=cmd_plan)
 
@@ -476,8 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="control rate in Hz (default: the config's control_rate_hz)")
     p.add_argument("--record", metavar="OUT.csv", default=None,
                    help="write commanded and measured samples to this CSV file")
-    p.add_argument("--on-lock", choices=("warn", "error", "avoid"), default=None,
-                   help="gimbal-lock policy (default: the config's on_lock)")
+    _add_on_lock(p)
     prog = p.add_mutually_exclusive_group()
     prog.add_argument("--progress", dest="progress", action="store_true", default=None,
                       help="show the progress line even when stderr is not a terminal")
