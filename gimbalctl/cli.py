@@ -283,42 +283,38 @@ def _id_range(text: str) -> list[int]:
     return sorted(ids)
 
 
+def _parse_numbers(text: str, flag: str, names: str, what: str) -> tuple[float, ...]:
+    """Parse comma-separated ``names`` (e.g. "W,X,Y,Z") given to ``flag`` into finite floats."""
+    count = names.count(",") + 1
+    parts = [p.strip() for p in text.replace(" ", ",").split(",") if p.strip() != ""]
+    if len(parts) != count:
+        raise UsageError(f"invalid {flag} {text!r}: expected {count} comma-separated {what}, "
+                         f"got {len(parts)}")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"invalid {flag} {text!r}: expected {count} numbers {names}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise UsageError(f"invalid {flag} {text!r}: {'components' if flag == '--quat' else 'angles'} "
+                         f"must be finite (no NaN or inf)")
+    return values
+
+
 def parse_quat(text: str) -> tuple[float, float, float, float]:
     """Parse ``W,X,Y,Z`` (scalar first) into four finite floats; the norm must be non-zero.
 
     The result is not normalised here; see ``_normalised_quat``.
     """
-    parts = [p.strip() for p in text.replace(" ", ",").split(",") if p.strip() != ""]
-    if len(parts) != 4:
-        raise UsageError(
-            f"invalid --quat {text!r}: expected 4 comma-separated numbers W,X,Y,Z "
-            f"(scalar first), got {len(parts)}")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise UsageError(f"invalid --quat {text!r}: expected 4 numbers W,X,Y,Z") from None
-    if not all(math.isfinite(v) for v in values):
-        raise UsageError(f"invalid --quat {text!r}: components must be finite (no NaN or inf)")
-    norm = math.sqrt(sum(v * v for v in values))
-    if norm < 1e-9:
+    values = _parse_numbers(text, "--quat", "W,X,Y,Z", "numbers W,X,Y,Z (scalar first)")
+    if math.sqrt(sum(v * v for v in values)) < 1e-9:
         raise UsageError(f"invalid --quat {text!r}: a zero quaternion is not a rotation")
     return values  # type: ignore[return-value]
 
 
 def parse_euler_deg(text: str) -> tuple[float, float, float]:
     """Parse ``PAN,TILT,ROLL`` in degrees into three finite floats."""
-    parts = [p.strip() for p in text.replace(" ", ",").split(",") if p.strip() != ""]
-    if len(parts) != 3:
-        raise UsageError(
-            f"invalid --euler {text!r}: expected 3 comma-separated angles PAN,TILT,ROLL in "
-            f"degrees, got {len(parts)}")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise UsageError(f"invalid --euler {text!r}: expected 3 numbers PAN,TILT,ROLL") from None
-    if not all(math.isfinite(v) for v in values):
-        raise UsageError(f"invalid --euler {text!r}: angles must be finite (no NaN or inf)")
-    return values  # type: ignore[return-value]
+    return _parse_numbers(text, "--euler", "PAN,TILT,ROLL",  # type: ignore[return-value]
+                          "angles PAN,TILT,ROLL in degrees")
 
 
 def _normalised_quat(q: Sequence[float]):

@@ -366,20 +366,7 @@ class VirtualServo:
         return vl if vl > 0 else self.spec.max_speed_units
 
     def _start_position_profile(self, t: float, goal: int) -> None:
-        segs = self._segs
-        # the last segment starting at or before t (segments are in time order; after
-        # advance() the current one is first)
-        if len(segs) == 1 or segs[1][0] > t:
-            t0, p, v, a = segs[0]
-        else:
-            i = len(segs) - 1
-            while i > 0 and segs[i][0] > t:
-                i -= 1
-            t0, p, v, a = segs[i]
-        dt = t - t0
-        if dt > 0:
-            p += v * dt + 0.5 * a * dt * dt
-            v += a * dt
+        p, v = self._eval(t)
         if self._stalled:
             self._hold(t, p)
             if abs(goal - p) > IN_POSITION_TICKS and self._stall_since is None:
@@ -570,15 +557,7 @@ class VirtualServo:
 
     def _present_position_int(self, t: float) -> int:
         """Present Position at ``t`` (ticks, int), also stored in the table."""
-        segs = self._segs
-        i = len(segs) - 1
-        while i > 0 and segs[i][0] > t:
-            i -= 1
-        t0, p, v0, a = segs[i]
-        dt = t - t0
-        if dt > 0:
-            p += v0 * dt + 0.5 * a * dt * dt
-        pi = int(math.floor(p + 0.5))
+        pi = int(math.floor(self._eval(t)[0] + 0.5))
         _S32.pack_into(self.mem, A_PPOS, pi)
         return pi
 
