@@ -74,19 +74,28 @@ def pending() -> list[int]:
 
 
 @contextlib.contextmanager
-def handle_signals() -> Iterator[None]:
-    """Install the handler for SIGINT, SIGTERM and SIGHUP for the duration (restoring the old ones)."""
+def handle_signals(keep_after_interrupt: bool = False) -> Iterator[None]:
+    """Install the handler for SIGINT, SIGTERM and SIGHUP for the duration (restoring the old ones).
+
+    ``keep_after_interrupt`` (a process on its way out): when the block ends in :class:`Interrupted`, the
+    handler stays, so a second Ctrl-C during the report and the interpreter's exit is deferred like one
+    inside the stop (within ``RAISE_GRACE_S``) instead of killing the process with the default action."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     old = {s: signal.signal(s, _handler) for s in SIGNALS}
     _pending.clear()
     _clear_raised()
+    interrupted = False
     try:
         yield
+    except Interrupted:
+        interrupted = True
+        raise
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+        if not (interrupted and keep_after_interrupt):
+            for s, h in old.items():
+                signal.signal(s, h)
 
 
 @contextlib.contextmanager

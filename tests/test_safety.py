@@ -404,3 +404,32 @@ def test_a_second_signal_right_after_the_first_is_deferred_even_if_no_stop_ran()
         with pytest.raises(interrupts.Interrupted):       # later, a new signal interrupts again
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.5)
+
+
+def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_ends():
+    """The CLI process (main() without argv) keeps the handler after an interrupt: a second Ctrl-C while it
+    reports and exits is deferred, not the default action (a raw SIGINT would kill it: returncode -2)."""
+    import os
+
+    from gimbalctl import interrupts
+
+    old = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
+    try:
+        with pytest.raises(interrupts.Interrupted):
+            with interrupts.handle_signals(keep_after_interrupt=True):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)
+        assert signal.getsignal(signal.SIGINT) is interrupts._handler
+        os.kill(os.getpid(), signal.SIGINT)               # deferred: no exception here
+        time.sleep(0.05)
+        assert interrupts.pending() == [signal.SIGINT]
+        for s, h in old.items():
+            signal.signal(s, h)
+        with pytest.raises(interrupts.Interrupted):       # the library default: restored after the block
+            with interrupts.handle_signals():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)
+        assert signal.getsignal(signal.SIGINT) is old[signal.SIGINT]
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -326,8 +326,10 @@ def attach_negative_values(argv: Sequence[str], value_options: set[str]) -> list
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``gimbalctl`` with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
+    """Run ``gimbalctl`` with ``argv`` (default ``sys.argv[1:]``: the process's own command line); return the
+    exit code."""
     parser = build_parser()
+    process = argv is None
     argv = attach_negative_values(sys.argv[1:] if argv is None else argv, _value_options(parser))
     try:
         args = parser.parse_args(argv)
@@ -342,7 +344,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.simplefilter("ignore", PlanWarning)
         warnings.showwarning = _show_warning
         try:
-            with handle_signals():
+            # main() without argv is the process itself (the console script, python -m gimbalctl): after an
+            # interrupt it keeps the handler until it exits, so a quick second Ctrl-C never kills it mid-report
+            with handle_signals(keep_after_interrupt=process):
                 return int(args.func(args) or 0)
         except KeyboardInterrupt as exc:
             code, label = exit_code_for(exc)
