@@ -406,7 +406,9 @@ def _stop_state(ctx: _Run, exc: BaseException | None) -> tuple[list[float], list
     faulted = exc.axis if isinstance(exc, ServoFaultError) else None
     m = ctx.gimbal._planning_joints(np.asarray(ctx.joints, float))
     for j, ax in enumerate(ctx.gimbal.config.axis_list):
-        follows = abs(p0[j] - m[j]) <= abs(v0[j]) * ctx.period + math.radians(0.5)
+        # the measurement was read a period before the last goal went out: a servo that follows is up to
+        # that goal's step behind it (its step velocity, even when the host is late and it has since stopped)
+        follows = abs(p0[j] - m[j]) <= abs(gov.velocity[j]) * ctx.period + math.radians(0.5)
         if ax.name == faulted or not follows:
             p0[j], v0[j] = float(m[j]), 0.0
     return p0, v0
