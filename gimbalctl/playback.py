@@ -109,11 +109,9 @@ class _Waypoints:
     def __init__(self, trajectory: Any, kinematics: Any, period: float) -> None:
         self.kin = kinematics
         self.times = np.asarray(getattr(trajectory, "waypoint_times", [0.0, trajectory.duration]), float)
-        quats = np.asarray(trajectory.quats, float)
-        if np.isnan(quats).any():               # a joint move planned without kinematics
+        qs = [np.asarray(trajectory.sample_quat(float(t)), float) for t in self.times]
+        if any(np.isnan(q).any() for q in qs):  # a joint move planned without kinematics
             qs = [kinematics.forward(trajectory.sample(float(t))) for t in self.times]
-        else:
-            qs = [trajectory.sample_quat(float(t)) for t in self.times]
         self.q: list[Quat] = [(float(q[0]), float(q[1]), float(q[2]), float(q[3])) for q in qs]
         n = len(self.times)
         self.lo = np.empty(n)
@@ -200,7 +198,7 @@ def _run(gimbal: Any, trajectory: Any, rate_hz: float | None, record: str | os.P
          progress: Callable[[PlaybackProgress], Any] | None) -> PlaybackResult:
     cfg = gimbal.config
     rate = check_rate(rate_hz if rate_hz is not None else cfg.control_rate_hz, cfg)
-    gimbal.check_reachable(trajectory.joints, "trajectory")          # everything checked before anything moves
+    _check_reachable(gimbal, trajectory)                              # everything checked before anything moves
     writer = RecordWriter(record, RECORD_COLUMNS) if record is not None else None
     limits = MotionLimits.from_config(cfg)
     ctx = _Run(gimbal, Governor(limits, 1.0 / rate), 1.0 / rate, writer, progress, float(trajectory.duration))
@@ -258,6 +256,25 @@ def _run(gimbal: Any, trajectory: Any, rate_hz: float | None, record: str | os.P
                          aborted=aborted)
     res.verdict = _verdict(res, cfg.tracking_tolerance_deg)
     return res
+
+
+def _check_reachable(gimbal: Any, trajectory: Any) -> None:
+    """``gimbal.check_reachable`` of every sample of the trajectory, block by block (a planned trajectory
+    produces its samples on demand: they are never all held); a failing block is checked again with all
+    samples before it, so the error names the sample's index in the whole trajectory."""
+    blocks = getattr(trajectory, "blocks", None)
+    if blocks is None or getattr(trajectory, "materialised", True):
+        gimbal.check_reachable(trajectory.joints, "trajectory")
+        return
+    for b in blocks(quats=False):
+        try:
+            gimbal.check_reachable(b.joints, "trajectory")
+        except UnreachableError:
+            if b.start == 0:
+                raise
+            gimbal.check_reachable(np.concatenate([c.joints for c in blocks(quats=False)
+                                                   if c.start <= b.start]), "trajectory")
+            raise
 
 
 def _verdict(res: PlaybackResult, tol_deg: float) -> str:

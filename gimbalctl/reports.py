@@ -18,8 +18,12 @@ def plan_report(traj: Any, spec: Any, config: Any, path: str) -> dict[str, Any]:
 
     vmax = np.asarray(config.max_velocity_rad_s(), dtype=float)
     amax = np.asarray(config.max_accel_rad_s2(), dtype=float)
-    peak_v = np.max(np.abs(traj.joint_velocities), axis=0) if len(traj.times) else np.zeros(3)
-    peak_a = np.max(np.abs(traj.joint_accelerations), axis=0) if len(traj.times) else np.zeros(3)
+    # peaks kept by the plan (its samples are produced on demand, never all held); any other object: its arrays
+    peak_v = getattr(traj, "peak_velocity", None)
+    peak_a = getattr(traj, "peak_accel", None)
+    if peak_v is None or peak_a is None:
+        peak_v = np.max(np.abs(traj.joint_velocities), axis=0) if len(traj.times) else np.zeros(3)
+        peak_a = np.max(np.abs(traj.joint_accelerations), axis=0) if len(traj.times) else np.zeros(3)
     lock = traj.lock
     segments = []
     for s in traj.segments:
@@ -44,7 +48,7 @@ def plan_report(traj: Any, spec: Any, config: Any, path: str) -> dict[str, Any]:
         "interpolation": getattr(spec, "interpolation", None),
         "waypoints": len(spec.waypoints),
         "duration_s": float(traj.duration),
-        "samples": int(len(traj.times)),
+        "samples": int(len(traj)),
         "segments": segments,
         "peak_joint_rates_dps": {n: math.degrees(float(v)) for n, v in zip(AXES, peak_v)},
         "velocity_limits_dps": {n: math.degrees(float(v)) for n, v in zip(AXES, vmax)},

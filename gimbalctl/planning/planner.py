@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from gimbalctl import lock as _lock
 from gimbalctl.kinematics import GimbalKinematics
-from gimbalctl.planning import timing
+from gimbalctl.planning import output, timing
 from gimbalctl.planning.jointpath import (
     Findings,
     build_joint_path,
@@ -164,9 +164,10 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
         if total_s > MAX_TRAJECTORY_S:
             raise ValueError(f"plan: the trajectory would take {total_s:.6g} s, more than MAX_TRAJECTORY_S = "
                              f"{MAX_TRAJECTORY_S:g} s (24 h) at these joint limits; split it or raise the limits")
-        times, pos, vel, acc, node_t = timing.resample(s, joints, m0, m1, tp, dwell_at, sample_dt)
-        rv = np.maximum(vel.max(axis=0), -vel.min(axis=0)) / V       # no |vel| temporary (1e6 samples)
-        ra = np.maximum(acc.max(axis=0), -acc.min(axis=0)) / A
+        timed = timing.timed_path(s, joints, m0, m1, tp, dwell_at)
+        grid = output.SampleGrid(timed, output.grid_size(timed.duration, sample_dt), kinematics)
+        peak_v, peak_a, margins = output.verify(grid, margins=True)    # one pass, in blocks: no sample arrays
+        rv, ra = peak_v / V, peak_a / A
         if n > 1:                                # and between the samples: sample() is exact at any time
             iv, ia = timing.interval_peaks(s, joints, m0, m1, tp, V, A)
             rv, ra = np.maximum(rv, iv.max(axis=0)), np.maximum(ra, ia.max(axis=0))
@@ -180,6 +181,7 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
         Ap = Ap / np.maximum(ra, 1.0) ** 2 * (1 - 1e-6)
     else:
         log.warning("plan: output still exceeds the limits by a factor %.6f after replanning", worst)
+    node_t = timed.node_times_with_dwell
     wp_times = np.array([node_t[i] for i in wp_idx])
     # dwell segments: the waypoint time is the end of the hold
     for k in range(M - 1):
@@ -190,13 +192,15 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
         if t_k is not None:
             late = float(wp_times[k + 1]) - (float(t_k) - tt0)
             reports[k] = replace(reports[k], late_s=late if late > 1e-9 else 0.0)
-    quats_out = np.empty((len(pos), 4))
-    for c0 in range(0, len(pos), 65536):        # in blocks: bounded temporaries for long outputs
-        quats_out[c0:c0 + 65536] = np.asarray(kinematics.forward(pos[c0:c0 + 65536]), dtype=float).reshape(-1, 4)
-
     # lock analysis on the output grid and the dense path nodes (exact velocities there)
-    lock_rep = _lock_report(times, pos, vel, kinematics, lock_warn_rad,
-                            (node_t, joints, _node_velocities(tp, m0, m1)) if n > 1 else None)
+    assert margins is not None
+    dense = None
+    dense_windows: tuple[_lock.LockWindow, ...] = ()
+    if n > 1:
+        rep_d = _lock.analyse(node_t, joints, _node_velocities(tp, m0, m1), kinematics, lock_warn_rad)
+        dense, dense_windows = (node_t, np.asarray(kinematics.lock_margin(joints), dtype=float)), rep_d.windows
+    lock_rep = output.grid_lock_report(grid, margins, lock_warn_rad, dense, dense_windows)
+    del margins
     lock_rep = lock_rep.replace(policy=policy.name, avoided=found.avoided,
                                 max_deviation_rad=found.max_deviation_rad, unavoidable=unavoidable,
                                 tilt_limits_rad=(float(kinematics.lower_rad[1]), float(kinematics.upper_rad[1])))
@@ -204,10 +208,8 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
                         segments=tuple(reports))
     policy.judge(lock_rep)                       # raises for a refusing policy, before anything is returned
     _issue(report, stacklevel=2)
-    return Trajectory(times=times, quats=quats_out, joints=pos, joint_velocities=vel, joint_accelerations=acc,
-                      waypoint_times=wp_times, report=report, max_velocity=V, max_accel=A,
-                      interpolation=interpolation, path_nodes=n,
-                      timed=timing.timed_path(s, joints, m0, m1, tp, dwell_at))
+    return Trajectory(grid=grid, peaks=(peak_v, peak_a), waypoint_times=wp_times, report=report, max_velocity=V,
+                      max_accel=A, interpolation=interpolation, path_nodes=n, timed=timed)
 
 
 def _node_velocities(tp: timing.TimeParameterisation, m0: FloatArray, m1: FloatArray) -> FloatArray:
@@ -282,24 +284,6 @@ def _apply_requested_times(wps: Sequence[Waypoint], tt0: float, seg_nodes: list[
         else:
             reports[k] = replace(r, planned_s=planned)
     return tp, dwell_at, reports
-
-
-def _lock_report(times: FloatArray, joints: FloatArray, vel: FloatArray, kinematics: GimbalKinematics,
-                 threshold: float, dense: tuple[FloatArray, FloatArray, FloatArray] | None) -> _lock.LockReport:
-    """Lock analysis of the output grid, merged with the dense path nodes when given: the minimum over both
-    sample sets, at the first time either comes within MIN_MARGIN_TOL_RAD of it."""
-    rep = _lock.analyse(times, joints, vel, kinematics, threshold)
-    if dense is None:
-        return rep
-    node_t, nj, nv = dense
-    rep_d = _lock.analyse(node_t, nj, nv, kinematics, threshold)
-    lo, t_lo = _lock.first_time_near_min(
-        np.concatenate([times, node_t]),
-        np.concatenate([kinematics.lock_margin(joints), kinematics.lock_margin(nj)]))
-    windows = rep.windows
-    if rep_d.windows and len(rep_d.windows) >= len(rep.windows):
-        windows = rep_d.windows
-    return rep.replace(min_margin_rad=lo, min_margin_time_s=t_lo, windows=windows)
 
 
 def plan_move(start_joints: npt.ArrayLike, target_quat: npt.ArrayLike, kinematics: GimbalKinematics,

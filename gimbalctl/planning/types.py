@@ -7,9 +7,9 @@ Messages count waypoints from 1, as the trajectory files do; segment k goes from
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -18,7 +18,8 @@ from gimbalctl.errors import GimbalLockWarning
 from gimbalctl.lock import LockReport
 from gimbalctl.rotation import slerp
 
-__all__ = ["Waypoint", "SegmentReport", "Bridge", "PlanReport", "Trajectory", "TimedPath", "PlanWarning", "FloatArray",
+__all__ = ["Waypoint", "SegmentReport", "Bridge", "PlanReport", "Trajectory", "SampleBlock", "TimedPath", "PlanWarning",
+           "FloatArray",
            "MAX_TRAJECTORY_S", "LIMIT_RTOL", "BRIDGE_WARN_DEG", "BRIDGE_NEGLIGIBLE_DEG", "MoveWaypoints",
            "check_limits", "check_waypoint_times", "check_time", "wp_name", "wp_ref", "seg_name"]
 
@@ -391,7 +392,22 @@ class TimedPath:
         return pos, vel, acc
 
 
-@dataclass
+@dataclass(frozen=True)
+class SampleBlock:
+    """Samples [start, start + len(times)) of a trajectory: times (m,) s, joints, joint_velocities,
+    joint_accelerations (m, 3), quats (m, 4) (w, x, y, z) or None when not asked for."""
+
+    start: int
+    times: FloatArray
+    joints: FloatArray
+    joint_velocities: FloatArray
+    joint_accelerations: FloatArray
+    quats: FloatArray | None = None
+
+
+_ARRAYS = ("times", "quats", "joints", "joint_velocities", "joint_accelerations")
+
+
 class Trajectory:
     """A planned trajectory on a uniform time grid.
 
@@ -399,26 +415,68 @@ class Trajectory:
     joint move planned without kinematics); joints (N,3) rad [pan, tilt, roll]; joint_velocities (N,3)
     rad/s; joint_accelerations (N,3) rad/s^2; waypoint_times (M,) s; report: the frozen PlanReport;
     timed: the exact continuous trajectory the grid samples (:class:`TimedPath`; None: :meth:`sample`
-    interpolates the grid).
+    interpolates the grid). Either the five arrays are given, or ``grid`` (an ``output.SampleGrid`` of
+    ``timed``, as ``plan`` returns): then :meth:`blocks` produces the samples on demand and the arrays
+    are materialised once, when first asked for (``materialised``).
     """
 
-    times: FloatArray
-    quats: FloatArray
-    joints: FloatArray
-    joint_velocities: FloatArray
-    joint_accelerations: FloatArray
-    waypoint_times: FloatArray = field(default_factory=lambda: np.zeros(0))
-    report: PlanReport = field(default_factory=lambda: PlanReport(lock=None))
-    max_velocity: FloatArray | None = None
-    max_accel: FloatArray | None = None
-    interpolation: str = "slerp"
-    path_nodes: int = 0                    # nodes of the discretised path the timing was computed on
-    timed: TimedPath | None = field(default=None, repr=False)
+    def __init__(self, times: FloatArray | None = None, quats: FloatArray | None = None,
+                 joints: FloatArray | None = None, joint_velocities: FloatArray | None = None,
+                 joint_accelerations: FloatArray | None = None, waypoint_times: FloatArray | None = None,
+                 report: PlanReport | None = None, max_velocity: FloatArray | None = None,
+                 max_accel: FloatArray | None = None, interpolation: str = "slerp", path_nodes: int = 0,
+                 timed: TimedPath | None = None, *, grid: Any = None,
+                 peaks: tuple[FloatArray, FloatArray] | None = None) -> None:
+        given = (times, quats, joints, joint_velocities, joint_accelerations)
+        if grid is None and any(a is None for a in given):
+            raise TypeError("Trajectory: the five sample arrays, or grid, are required")
+        self._arrays: dict[str, FloatArray] | None = (
+            None if grid is not None else dict(zip(_ARRAYS, given)))  # type: ignore[arg-type]
+        self.grid = grid
+        self.waypoint_times = np.zeros(0) if waypoint_times is None else waypoint_times
+        self.report = PlanReport(lock=None) if report is None else report
+        self.max_velocity, self.max_accel = max_velocity, max_accel
+        self.interpolation, self.path_nodes, self.timed = interpolation, path_nodes, timed
+        self._peaks = peaks
+
+    def __repr__(self) -> str:
+        return (f"Trajectory({len(self)} samples, {self.duration:.6g} s, {self.interpolation}, "
+                f"{self.path_nodes} path nodes{'' if self.materialised else ', lazy'})")
+
+    @property
+    def materialised(self) -> bool:
+        """True when the sample arrays are held (given, or produced by a first access)."""
+        return self._arrays is not None
+
+    def _array(self, name: str) -> FloatArray:
+        if self._arrays is None:
+            self._arrays = dict(zip(_ARRAYS, self.grid.arrays()))
+        return self._arrays[name]
+
+    times = property(lambda self: self._array("times"), doc="(N,) s")
+    quats = property(lambda self: self._array("quats"), doc="(N, 4) w, x, y, z")
+    joints = property(lambda self: self._array("joints"), doc="(N, 3) rad")
+    joint_velocities = property(lambda self: self._array("joint_velocities"), doc="(N, 3) rad/s")
+    joint_accelerations = property(lambda self: self._array("joint_accelerations"), doc="(N, 3) rad/s^2")
+
+    def blocks(self, size: int = 65536, quats: bool = True) -> Iterator[Any]:
+        """The samples in blocks (:class:`SampleBlock`: start, times, joints, joint_velocities,
+        joint_accelerations, quats or None), without holding all of them (unless already materialised)."""
+        if self._arrays is None:
+            yield from self.grid.blocks(size, quats)
+            return
+        a = self._arrays
+        for c0 in range(0, len(a["times"]), size):
+            sl = slice(c0, c0 + size)
+            yield SampleBlock(c0, a["times"][sl], a["joints"][sl], a["joint_velocities"][sl],
+                              a["joint_accelerations"][sl], a["quats"][sl] if quats else None)
 
     @property
     def duration(self) -> float:
         """Total time (s)."""
-        return float(self.times[-1])
+        if self._arrays is None:
+            return float(self.grid.duration)
+        return float(self._arrays["times"][-1])
 
     @property
     def lock(self) -> LockReport | None:
@@ -431,17 +489,23 @@ class Trajectory:
         return self.report.segments
 
     def __len__(self) -> int:
-        return len(self.times)
+        return int(self.grid.count) if self._arrays is None else len(self._arrays["times"])
 
     def _locate(self, t_s: float) -> tuple[int, float, float]:
         t = min(max(float(t_s), 0.0), self.duration)
-        n = len(self.times)
+        n = len(self)
         if n == 1:
             return 0, 0.0, 1.0
-        i = int(np.searchsorted(self.times, t, side="right")) - 1
+        if self._arrays is None:
+            i = self.grid.index(t)
+            ti, tj = self.grid.times(min(max(i, 0), n - 2), min(max(i, 0), n - 2) + 2).tolist()
+        else:
+            i = int(np.searchsorted(self.times, t, side="right")) - 1
         i = min(max(i, 0), n - 2)
-        h = float(self.times[i + 1] - self.times[i])
-        tau = (t - float(self.times[i])) / h if h > 0 else 0.0
+        if self._arrays is not None:
+            ti, tj = float(self.times[i]), float(self.times[i + 1])
+        h = float(tj - ti)
+        tau = (t - ti) / h if h > 0 else 0.0
         return i, tau, h
 
     def sample(self, t_s: float) -> FloatArray:
@@ -470,13 +534,29 @@ class Trajectory:
     def sample_quat(self, t_s: float) -> FloatArray:
         """Orientation (4,) scalar-first (w, x, y, z) at t_s: slerp between the output samples."""
         i, tau, _ = self._locate(t_s)
-        if len(self.times) == 1:
-            return np.array(self.quats[0], dtype=float)
-        return np.asarray(slerp(self.quats[i], self.quats[i + 1], np.array(tau), assume_valid=True), dtype=float)
+        if self._arrays is None:
+            q = self.grid.block(i, i + 2).quats
+        else:
+            q = self.quats[i:i + 2]
+        if len(q) == 1:
+            return np.array(q[0], dtype=float)
+        return np.asarray(slerp(q[0], q[1], np.array(tau), assume_valid=True), dtype=float)
+
+    @property
+    def peak_velocity(self) -> FloatArray:
+        """Peak |qdot| (3,) rad/s over the output samples."""
+        if self._peaks is not None:
+            return self._peaks[0]
+        return np.abs(self.joint_velocities).max(axis=0) if len(self) else np.zeros(3)
+
+    @property
+    def peak_accel(self) -> FloatArray:
+        """Peak |qddot| (3,) rad/s^2 over the output samples."""
+        if self._peaks is not None:
+            return self._peaks[1]
+        return np.abs(self.joint_accelerations).max(axis=0) if len(self) else np.zeros(3)
 
     def limit_ratios(self) -> tuple[FloatArray, FloatArray]:
         """(peak |qdot|/vmax, peak |qddot|/amax), each (3,), over the output samples."""
         assert self.max_velocity is not None and self.max_accel is not None
-        v = np.abs(self.joint_velocities).max(axis=0) / self.max_velocity
-        a = np.abs(self.joint_accelerations).max(axis=0) / self.max_accel
-        return v, a
+        return self.peak_velocity / self.max_velocity, self.peak_accel / self.max_accel
