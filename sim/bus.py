@@ -27,6 +27,7 @@ from __future__ import annotations
 import threading
 import tomllib
 from dataclasses import dataclass, field
+from math import floor
 from pathlib import Path
 
 from .clock import WallClock
@@ -67,6 +68,7 @@ __all__ = ["ServoSpec", "SimulatedBus", "DEFAULT_BUS_TOML"]
 
 DEFAULT_BUS_TOML = Path(__file__).resolve().parent.parent / "config" / "sim_bus.toml"
 _CLEAR_KEY = b"\x01\x44\x58\x4c\x22"
+_GOAL4 = b"\x74\x00\x04\x00"  # Sync Write parameters: address 116 (Goal Position), 4 bytes
 
 
 @dataclass
@@ -210,7 +212,18 @@ class SimulatedBus:
                             s._t = now  # would also trim past segments, an optimisation)
                     s._last_comm = now
                 if inst == INST_SYNC_WRITE:
-                    self._sync_write(pkt[2], listening, now, c[4])
+                    prm = pkt[2]
+                    by_id = c[4]
+                    if by_id is not None and prm[:4] == _GOAL4 and (len(prm) - 4) % 5 == 0:
+                        # Goal Position, 4 bytes, no ID shared: the streaming case of _sync_write
+                        unpack = _S32.unpack_from
+                        get = by_id.get
+                        for k in range(4, len(prm), 5):
+                            s = get(prm[k])
+                            if s is not None:
+                                s._write_goal_value(unpack(prm, k + 1)[0], now)
+                        return b""
+                    self._sync_write(prm, listening, now, by_id)
                     return b""
                 if inst == INST_FAST_SYNC_READ:             # gimbalctl's cycle: the indirect data block
                     replies: list = []
@@ -436,6 +449,7 @@ class SimulatedBus:
             # the motion segments, packet from a cached header CRC
             get = by_id.get
             w = _WORD_TABLE
+            pack = _S32.pack_into
             for dev_id in prm[4:]:
                 s = get(dev_id)
                 if s is None:
@@ -443,7 +457,17 @@ class SimulatedBus:
                 mem = s.mem
                 if not mem[68]:
                     continue
-                pi = s._present_position_int(now)     # also stores it in the table
+                # = s._present_position_int(now), inline (the value also goes into the table)
+                segs = s._segs
+                i = len(segs) - 1
+                while i > 0 and segs[i][0] > now:
+                    i -= 1
+                t0, p0, v0, a = segs[i]
+                dt = now - t0
+                if dt > 0:
+                    p0 = p0 + v0 * dt if a == 0.0 else p0 + v0 * dt + 0.5 * a * dt * dt
+                pi = int(floor(p0 + 0.5))
+                pack(mem, 132, pi)
                 err = 0x80 if mem[70] else 0
                 u = pi & 0xFFFFFFFF
                 if (u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF:  # needs stuffing

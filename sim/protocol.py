@@ -135,19 +135,23 @@ def crc16(data, crc: int = 0) -> int:
 _UNPACKERS = [struct.Struct(f"<{k}H").unpack_from for k in range(64)]
 
 
-_PREFIX_STATE: dict = {}  # first 12 bytes of a packet -> word-table state after them
+_PREFIX_INFO: dict = {}  # first 11 or 12 bytes of a packet -> (word-table state after them, packet length)
 
 
-def _prefix_state(pre: bytes) -> int:
-    """Word-table state after the 12 bytes ``pre`` (memoised in _PREFIX_STATE)."""
-    w = _WORD_TABLE
-    s = 0
-    for word in _UNPACKERS[6](pre):
-        s = w[s ^ word]
-    if len(_PREFIX_STATE) >= 1024:
-        _PREFIX_STATE.clear()
-    _PREFIX_STATE[pre] = s
-    return s
+def _prefix_info(pre: bytes) -> tuple[int, int]:
+    """``(state, n)`` for a packet that starts with ``pre``: the word-table CRC state after it and
+    the total length its LENGTH field implies, or ``(0, -1)`` when the header, ID or LENGTH is not
+    one the receiver accepts; memoised in _PREFIX_INFO."""
+    length = pre[5] | (pre[6] << 8)
+    if pre[:4] != HEADER or pre[4] not in _VALID_IDS or not 3 <= length <= MAX_LENGTH:
+        info = (0, -1)
+    else:
+        c = crc16(pre)
+        info = (((c & 0xFF) << 8) | (c >> 8), length + 7)
+    if len(_PREFIX_INFO) >= 1024:
+        _PREFIX_INFO.clear()
+    _PREFIX_INFO[pre] = info
+    return info
 
 
 _tuple_new = tuple.__new__
@@ -322,29 +326,44 @@ class PacketParser:
             if hit is not None:
                 return hit
             n = len(data)
-            if n >= 10 and data[:4] == HEADER:
-                length = data[5] | (data[6] << 8)
-                if length + 7 == n and 3 <= length <= MAX_LENGTH and data[4] in _VALID_IDS:
-                    # CRC check in place: the word table runs in the byte-swapped state
-                    # domain (compared with the stored CRC at the end, no slice of the body),
-                    # the state after the first 12 bytes (header .. Sync data length: the
-                    # same every cycle of a stream) memoised.  Written out here rather than
-                    # called (one call fewer per packet; the end-to-end gain is within the
-                    # noise of bench/bench_sim.py on a shared box)
-                    m = n - 2
+            m = n - 2
+            if m >= 16:
+                # CRC check in place, in the word table's byte-swapped state domain (compared
+                # with the stored CRC at the end): the state after the first 11 or 12 bytes
+                # (header .. Sync data length, the same every cycle of a stream; an odd count
+                # when the rest is odd, so the rest is whole words) and the header checks
+                # memoised together in _PREFIX_INFO
+                pn = 12 - (m & 1)
+                pre = data[:pn]
+                info = _PREFIX_INFO.get(pre)
+                if info is None:
+                    info = _prefix_info(pre)
+                if info[1] == n:
+                    st = info[0]
                     w = _WORD_TABLE
-                    if m >= 16:
-                        pre = data[:12]
-                        st = _PREFIX_STATE.get(pre)
-                        if st is None:
-                            st = _prefix_state(pre)
-                        half = (m - 12) >> 1
-                        words = (_UNPACKERS[half] if half < 64
-                                 else struct.Struct(f"<{half}H").unpack_from)(data, 12)
-                    else:
-                        st = 0
-                        words = _UNPACKERS[m >> 1](data)
-                    for word in words:
+                    half = (m - pn) >> 1
+                    for word in (_UNPACKERS[half] if half < 64
+                                 else struct.Struct(f"<{half}H").unpack_from)(data, pn):
+                        st = w[st ^ word]
+                    if st == (data[m] << 8) | data[m + 1]:
+                        inst = data[7]
+                        if inst == INST_STATUS:
+                            res = []
+                        else:
+                            prm = data[8:m]
+                            if _PAT_STUFFED in prm:
+                                prm = prm.replace(_PAT_STUFFED, _PAT)
+                            res = [_tuple_new(Packet, (data[4], inst, prm, n))]
+                        if len(seen) >= 512:
+                            seen.clear()
+                        seen[data] = res
+                        return res
+            elif n >= 10 and data[:4] == HEADER:
+                length = data[5] | (data[6] << 8)
+                if length + 7 == n and data[4] in _VALID_IDS:  # (n < 18: LENGTH 3..10)
+                    w = _WORD_TABLE
+                    st = 0
+                    for word in _UNPACKERS[m >> 1](data):
                         st = w[st ^ word]
                     if m & 1:
                         crc = ((st & 0xFF) << 8) | (st >> 8)

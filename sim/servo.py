@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 from .models import Item, ModelSpec, load_model
-from .motion import MotionMixin, _plan_finite, plan_segments, profile_time_s
+from .motion import MotionMixin, plan_segments, profile_time_s
 from .protocol import (
     ALERT_BIT,
     ERR_ACCESS,
@@ -24,6 +24,7 @@ from .protocol import (
     ERR_INSTRUCTION,
     ERR_RESULT_FAIL,
 )
+from .stream import StreamMixin
 from .table import *  # noqa: F403 - the control-table layout: addresses A_*, units, packers (table.__all__)
 
 __all__ = ["VirtualServo", "VEL_UNIT_TICKS_S", "ACC_UNIT_TICKS_S2", "HW_ERROR_BITS", "profile_time_s",
@@ -35,7 +36,7 @@ __all__ = ["VirtualServo", "VEL_UNIT_TICKS_S", "ACC_UNIT_TICKS_S2", "HW_ERROR_BI
 DEFAULT_HISTORY_LIMIT = 50_000
 
 
-class VirtualServo(MotionMixin):
+class VirtualServo(StreamMixin, MotionMixin):
     """One simulated X-series servo with its control table.
 
     Public: ``id``, ``model``, ``spec``, ``read_item(name_or_addr)``, ``write_item(name, value)``
@@ -281,12 +282,6 @@ class VirtualServo(MotionMixin):
             data = self._indirect_read(addr, data, now)
         return 0, data
 
-    def _present_position_int(self, t: float) -> int:
-        """Present Position at ``t`` (ticks, int), also stored in the table."""
-        pi = int(math.floor(self._eval(t)[0] + 0.5))
-        _S32.pack_into(self.mem, A_PPOS, pi)
-        return pi
-
     def _present_position_bytes(self, t: float) -> bytes:
         """Present Position (132, 4 bytes) at ``t``, also stored in the table."""
         return _S32.pack(self._present_position_int(t))
@@ -433,78 +428,6 @@ class VirtualServo(MotionMixin):
     def _write_goal_position(self, data: bytes, t: float) -> int:
         """Fast path of :meth:`write` for a lone 4-byte Goal Position (the streaming case)."""
         return self._write_goal_value(_S32.unpack(data)[0], t)
-
-    def _hot_params(self):
-        """``(epoch, min_pos, max_pos, vmax, amax)`` for the goal hot path: the Position
-        Limits and, for a velocity-based profile with Profile Velocity and Acceleration both
-        set, its limits in ticks/s and ticks/s^2 (else None, None).  Valid while
-        ``_EPOCH`` is unchanged (every store to these items bumps it)."""
-        mem = self.mem
-        hi, lo = _S32X2.unpack_from(mem, A_MAXPOS)  # Max (48) then Min (52) Position Limit
-        pa, pv = _S32X2.unpack_from(mem, A_PACC)
-        if pv and pa and not mem[A_DRIVE] & 0x04:
-            vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
-            vmax, amax = (pv if pv < vl else vl) * VEL_UNIT_TICKS_S, pa * ACC_UNIT_TICKS_S2
-        else:
-            vmax = amax = None
-        self._hot = hot = (_EPOCH[0], lo, hi, vmax, amax)
-        return hot
-
-    def _write_goal_value(self, goal: int, t: float) -> int:
-        """Goal Position := ``goal`` (already decoded) at ``t``, the servo advanced to ``t``:
-        the same checks and effects as the general path of :meth:`write`."""
-        mem = self.mem
-        hot = self._hot
-        if hot[0] != _EPOCH[0]:
-            hot = self._hot_params()
-        if mem[A_BW] == 0xFF or not -1048575 <= goal <= 1048575:
-            err = ERR_DATA_RANGE
-        elif mem[A_MODE] == 3 and not hot[1] <= goal <= hot[2]:
-            err = ERR_DATA_LIMIT
-        else:
-            err = 0
-        if err:
-            rej = self.rejected_goals
-            rej.append((t, goal, err))
-            if self.history_limit is not None and len(rej) > self.history_limit:
-                del rej[:max(1, len(rej) // 10)]
-            return err
-        _S32.pack_into(mem, A_GPOS, goal)
-        hist = self.goal_history
-        hist.append((t, goal))
-        if self.history_limit is not None and len(hist) > self.history_limit:
-            del hist[:max(1, len(hist) // 10)]
-        if not mem[A_TORQUE]:
-            if not (mem[A_DRIVE] & 0x08) or self._shutdown_latched():
-                return 0
-            self._torque_on(t)
-            _S32.pack_into(mem, A_GPOS, goal)
-            hot = self._hot_params()
-        mode = mem[A_MODE]
-        if mode == 3 or mode == 4 or mode == 5:
-            # the segment in force at t (segments are in time order; the list need not have
-            # been trimmed by advance())
-            segs = self._segs
-            n = len(segs)
-            i = 1
-            while i < n and segs[i][0] <= t:
-                i += 1
-            t0, p, v, a = segs[i - 1]
-            if i == n and p == goal and v == 0.0 and not self._stalled:
-                return 0  # already at rest on this goal
-            amax = hot[4]
-            if amax is None or self._stalled:
-                self._start_position_profile(t, goal)
-                return 0
-            # velocity-based trapezoid from the present state (Velocity Override): inline
-            # version of _start_position_profile for the streaming case
-            dt = t - t0
-            if dt > 0:
-                p += v * dt + 0.5 * a * dt * dt
-                v += a * dt
-            self._segs, self._prof_end, shape = _plan_finite(t, p, v, float(goal), hot[3], amax)
-            self._prof_type = _SHAPE_TYPE[shape]
-        return 0
 
     def _apply(self, vals, t: float) -> None:
         mem = self.mem

@@ -1,0 +1,169 @@
+"""The servo model's streaming hot paths: a lone Goal Position write (what every Sync Write of goals does)
+and the velocity-based profile it starts, and the Present Position a Sync Read answers.
+
+Same checks, effects and floating-point arithmetic (operation for operation) as the general paths of
+:class:`sim.servo.VirtualServo` and :func:`sim.motion.plan_segments`; only fewer interpreter steps:
+the Position Limits and profile limits kept per table epoch, the common profile (moving towards the goal
+without overshoot, or from rest) planned inline, anything else by the general planner. Tests compare
+both paths byte for byte (tests/test_sim_fastpath.py).
+"""
+
+from __future__ import annotations
+
+from math import floor, sqrt
+
+from .motion import _plan_finite
+from .protocol import ERR_DATA_LIMIT, ERR_DATA_RANGE
+from .table import (
+    _EPOCH,
+    _S32,
+    _S32X2,
+    _SHAPE_TYPE,
+    A_DRIVE,
+    A_MAXPOS,
+    A_PACC,
+    A_VELLIM,
+    ACC_UNIT_TICKS_S2,
+    VEL_UNIT_TICKS_S,
+)
+
+__all__ = ["StreamMixin", "plan_common"]
+
+_pack_s32 = _S32.pack_into
+
+
+def plan_common(t: float, p: float, v: float, goal: float, vmax: float, amax: float, a2: float, vv2: float):
+    """:func:`sim.motion._plan_finite` when no braking comes first and ``|v| <= vmax`` (``a2 = 2 * amax``,
+    ``vv2 = 2 * vmax * vmax``): ``(segments, t_end, profile type)``; None in every other case."""
+    d = goal - p
+    if d > 0:
+        if d < 1e-9 or v > vmax or (v != 0.0 and (v < 0.0 or v * v / a2 > d + 1e-9)):
+            return None
+        s = 1.0
+        dist = d
+    else:
+        dist = -d
+        if dist < 1e-9 or -v > vmax or (v != 0.0 and (v > 0.0 or v * v / a2 > dist + 1e-9)):
+            return None
+        s = -1.0
+    u = v * s
+    full = (vv2 - u * u) / a2
+    if full <= dist:
+        peak = vmax
+        cruise = dist - full
+        ptype = 3
+    else:
+        peak = sqrt((a2 * dist + u * u) / 2)
+        cruise = 0.0
+        ptype = 2
+    sa = s * amax
+    ta = (peak - u) / amax
+    segs = []
+    if ta > 0:
+        segs.append((t, p, s * u, sa))
+        p += s * (u * ta + 0.5 * amax * ta * ta)
+        t += ta
+    sp = s * peak
+    if cruise > 0:
+        segs.append((t, p, sp, 0.0))
+        t += cruise / peak
+        p += s * cruise
+    segs.append((t, p, sp, -sa))
+    t += peak / amax
+    segs.append((t, goal, 0.0, 0.0))
+    return segs, t, ptype
+
+
+class StreamMixin:
+    """The goal write of the streaming case, mixed into :class:`sim.servo.VirtualServo`."""
+
+    def _hot_params(self):
+        """``(epoch, min_pos, max_pos, vmax, amax, 2 amax, 2 vmax^2)`` for the goal hot path: the
+        Position Limits and, for a velocity-based profile with Profile Velocity and Acceleration both
+        set, its limits in ticks/s and ticks/s^2 (else four None).  Valid while ``_EPOCH`` is
+        unchanged (every store to these items bumps it)."""
+        mem = self.mem
+        hi, lo = _S32X2.unpack_from(mem, A_MAXPOS)  # Max (48) then Min (52) Position Limit
+        pa, pv = _S32X2.unpack_from(mem, A_PACC)
+        if pv and pa and not mem[A_DRIVE] & 0x04:
+            vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
+            vmax, amax = (pv if pv < vl else vl) * VEL_UNIT_TICKS_S, pa * ACC_UNIT_TICKS_S2
+            self._hot = hot = (_EPOCH[0], lo, hi, vmax, amax, 2 * amax, 2 * vmax * vmax)
+        else:
+            self._hot = hot = (_EPOCH[0], lo, hi, None, None, None, None)
+        return hot
+
+    def _write_goal_value(self, goal: int, t: float) -> int:
+        """Goal Position := ``goal`` (already decoded) at ``t``, the servo advanced to ``t``:
+        the same checks and effects as the general path of :meth:`write`."""
+        mem = self.mem
+        hot = self._hot
+        if hot[0] != _EPOCH[0]:
+            hot = self._hot_params()
+        if mem[98] == 0xFF or not -1048575 <= goal <= 1048575:  # Bus Watchdog tripped, range
+            err = ERR_DATA_RANGE
+        elif mem[11] == 3 and not hot[1] <= goal <= hot[2]:     # Position Limits (position mode)
+            err = ERR_DATA_LIMIT
+        else:
+            err = 0
+        if err:
+            rej = self.rejected_goals
+            rej.append((t, goal, err))
+            if self.history_limit is not None and len(rej) > self.history_limit:
+                del rej[:max(1, len(rej) // 10)]
+            return err
+        _pack_s32(mem, 116, goal)
+        hist = self.goal_history
+        hist.append((t, goal))
+        lim = self.history_limit
+        if lim is not None and len(hist) > lim:
+            del hist[:max(1, len(hist) // 10)]
+        if not mem[64]:  # torque off
+            if not (mem[A_DRIVE] & 0x08) or self._shutdown_latched():
+                return 0
+            self._torque_on(t)
+            _pack_s32(mem, 116, goal)
+            hot = self._hot_params()
+        mode = mem[11]
+        if mode == 3 or mode == 4 or mode == 5:
+            # the segment in force at t (segments are in time order; the list need not have
+            # been trimmed by advance())
+            segs = self._segs
+            n = len(segs)
+            i = 1
+            while i < n and segs[i][0] <= t:
+                i += 1
+            t0, p, v, a = segs[i - 1]
+            amax = hot[4]
+            if amax is None or self._stalled:
+                self._start_position_profile(t, goal)
+                return 0
+            # velocity-based trapezoid from the present state (Velocity Override), the state
+            # evaluated as MotionMixin._eval does (the general path's numbers to the last bit)
+            dt = t - t0
+            if dt > 0:
+                if a == 0.0:
+                    p = p + v * dt
+                else:
+                    p, v = p + v * dt + 0.5 * a * dt * dt, v + a * dt
+            plan = plan_common(t, p, v, float(goal), hot[3], amax, hot[5], hot[6])
+            if plan is None:
+                self._segs, self._prof_end, shape = _plan_finite(t, p, v, float(goal), hot[3], amax)
+                self._prof_type = _SHAPE_TYPE[shape]
+            else:
+                self._segs, self._prof_end, self._prof_type = plan
+        return 0
+
+    def _present_position_int(self, t: float) -> int:
+        """Present Position at ``t`` (ticks, int; :meth:`_eval` inline), also stored in the table."""
+        segs = self._segs
+        i = len(segs) - 1
+        while i > 0 and segs[i][0] > t:
+            i -= 1
+        t0, p0, v0, a = segs[i]
+        dt = t - t0
+        if dt > 0:
+            p0 = p0 + v0 * dt if a == 0.0 else p0 + v0 * dt + 0.5 * a * dt * dt
+        pi = int(floor(p0 + 0.5))
+        _pack_s32(self.mem, 132, pi)
+        return pi
