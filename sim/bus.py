@@ -459,9 +459,10 @@ class SimulatedBus:
                     continue
                 # = s._present_position_int(now), inline (the value also goes into the table)
                 segs = s._segs
-                i = len(segs) - 1
-                while i > 0 and segs[i][0] > now:
-                    i -= 1
+                ns = len(segs)
+                i = 0  # the last segment begun by now, searched from the start: where a new plan is
+                while i + 1 < ns and segs[i + 1][0] <= now:
+                    i += 1
                 t0, p0, v0, a = segs[i]
                 dt = now - t0
                 if dt > 0:
@@ -470,7 +471,7 @@ class SimulatedBus:
                 pack(mem, 132, pi)
                 err = 0x80 if mem[70] else 0
                 u = pi & 0xFFFFFFFF
-                if (u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF:  # needs stuffing
+                if (u & 0xFF00) == 0xFF00 and ((u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF):  # stuffing
                     out.append(build_status_u32(dev_id, err, pi))
                     continue
                 # = build_status_u32, with the header CRC state cached on the servo

@@ -12,13 +12,11 @@ from __future__ import annotations
 
 from math import floor, sqrt
 
-from .motion import _plan_finite
 from .protocol import ERR_DATA_LIMIT, ERR_DATA_RANGE
 from .table import (
     _EPOCH,
     _S32,
     _S32X2,
-    _SHAPE_TYPE,
     A_DRIVE,
     A_MAXPOS,
     A_PACC,
@@ -27,42 +25,63 @@ from .table import (
     VEL_UNIT_TICKS_S,
 )
 
-__all__ = ["StreamMixin", "plan_common"]
+__all__ = ["StreamMixin", "plan_fast"]
 
 _pack_s32 = _S32.pack_into
 
 
-def plan_common(t: float, p: float, v: float, goal: float, vmax: float, amax: float, a2: float, vv2: float):
-    """:func:`sim.motion._plan_finite` when no braking comes first and ``|v| <= vmax`` (``a2 = 2 * amax``,
-    ``vv2 = 2 * vmax * vmax``): ``(segments, t_end, profile type)``; None in every other case."""
+def plan_fast(t: float, p: float, v: float, goal: float, vmax: float, amax: float, a2: float, vv2: float):
+    """:func:`sim.motion._plan_finite` (same segments to the last bit) with ``a2 = 2 * amax`` and
+    ``vv2 = 2 * vmax * vmax`` precomputed: ``(segments, t_end, Moving Status profile type)``."""
     d = goal - p
+    segs = []
+    if v != 0.0:
+        if v > 0:
+            brake = d <= 0 or v * v / a2 > (d if d >= 0 else -d) + 1e-9
+        else:
+            brake = d >= 0 or v * v / a2 > (d if d >= 0 else -d) + 1e-9
+        if brake:  # away from the goal, or an overshoot: brake to rest first
+            td = (v if v >= 0 else -v) / amax
+            a = -amax if v > 0 else amax
+            segs.append((t, p, v, a))
+            p += v * td + 0.5 * a * td * td
+            t += td
+            v = 0.0
+            d = goal - p
     if d > 0:
-        if d < 1e-9 or v > vmax or (v != 0.0 and (v < 0.0 or v * v / a2 > d + 1e-9)):
-            return None
         s = 1.0
         dist = d
     else:
-        dist = -d
-        if dist < 1e-9 or -v > vmax or (v != 0.0 and (v > 0.0 or v * v / a2 > dist + 1e-9)):
-            return None
         s = -1.0
+        dist = -d
+    if dist < 1e-9:
+        segs.append((t, goal, 0.0, 0.0))
+        return segs, t, 2
     u = v * s
-    full = (vv2 - u * u) / a2
-    if full <= dist:
-        peak = vmax
-        cruise = dist - full
-        ptype = 3
-    else:
-        peak = sqrt((a2 * dist + u * u) / 2)
-        cruise = 0.0
-        ptype = 2
+    ptype = 3
     sa = s * amax
-    ta = (peak - u) / amax
-    segs = []
-    if ta > 0:
-        segs.append((t, p, s * u, sa))
-        p += s * (u * ta + 0.5 * amax * ta * ta)
+    if u > vmax:
+        ta = (u - vmax) / amax
+        segs.append((t, p, v, -sa))
+        p += s * (u * ta - 0.5 * amax * ta * ta)
         t += ta
+        peak = vmax
+        e = goal - p
+        cruise = max(0.0, (e if e >= 0 else -e) - vmax * vmax / a2)
+    else:
+        full = (vv2 - u * u) / a2
+        if full <= dist:
+            peak = vmax
+            cruise = dist - full
+        else:
+            peak = sqrt((a2 * dist + u * u) / 2)
+            cruise = 0.0
+            ptype = 2
+        ta = (peak - u) / amax
+        if ta > 0:
+            segs.append((t, p, s * u, sa))
+            p += s * (u * ta + 0.5 * amax * ta * ta)
+            t += ta
     sp = s * peak
     if cruise > 0:
         segs.append((t, p, sp, 0.0))
@@ -78,12 +97,20 @@ class StreamMixin:
     """The goal write of the streaming case, mixed into :class:`sim.servo.VirtualServo`."""
 
     def _hot_params(self):
-        """``(epoch, min_pos, max_pos, vmax, amax, 2 amax, 2 vmax^2)`` for the goal hot path: the
-        Position Limits and, for a velocity-based profile with Profile Velocity and Acceleration both
-        set, its limits in ticks/s and ticks/s^2 (else four None).  Valid while ``_EPOCH`` is
-        unchanged (every store to these items bumps it)."""
+        """``(epoch, lo, hi, vmax, amax, 2 amax, 2 vmax^2)`` for the goal hot path: a goal is accepted
+        iff ``lo <= goal <= hi`` (the Goal Position range, the Position Limits in position mode,
+        nothing while the Bus Watchdog is tripped); for a velocity-based profile with Profile
+        Velocity and Acceleration both set, its limits in ticks/s and ticks/s^2 (else four None).
+        Valid while ``_EPOCH`` is unchanged: every store to Operating Mode, Drive Mode, the limits,
+        the profile and the Bus Watchdog bumps it (a tripped watchdog too)."""
         mem = self.mem
         hi, lo = _S32X2.unpack_from(mem, A_MAXPOS)  # Max (48) then Min (52) Position Limit
+        if mem[98] == 0xFF:
+            lo, hi = 1, 0
+        elif mem[11] == 3:
+            lo, hi = max(lo, -1048575), min(hi, 1048575)
+        else:
+            lo, hi = -1048575, 1048575
         pa, pv = _S32X2.unpack_from(mem, A_PACC)
         if pv and pa and not mem[A_DRIVE] & 0x04:
             vl = _S32.unpack_from(mem, A_VELLIM)[0] or self.spec.max_speed_units
@@ -100,13 +127,10 @@ class StreamMixin:
         hot = self._hot
         if hot[0] != _EPOCH[0]:
             hot = self._hot_params()
-        if mem[98] == 0xFF or not -1048575 <= goal <= 1048575:  # Bus Watchdog tripped, range
-            err = ERR_DATA_RANGE
-        elif mem[11] == 3 and not hot[1] <= goal <= hot[2]:     # Position Limits (position mode)
-            err = ERR_DATA_LIMIT
-        else:
-            err = 0
-        if err:
+        if not hot[1] <= goal <= hot[2]:
+            # Bus Watchdog tripped or out of range (Data Range Error), else beyond the Position Limits
+            # in position mode (Data Limit Error)
+            err = ERR_DATA_RANGE if mem[98] == 0xFF or not -1048575 <= goal <= 1048575 else ERR_DATA_LIMIT
             rej = self.rejected_goals
             rej.append((t, goal, err))
             if self.history_limit is not None and len(rej) > self.history_limit:
@@ -146,20 +170,17 @@ class StreamMixin:
                     p = p + v * dt
                 else:
                     p, v = p + v * dt + 0.5 * a * dt * dt, v + a * dt
-            plan = plan_common(t, p, v, float(goal), hot[3], amax, hot[5], hot[6])
-            if plan is None:
-                self._segs, self._prof_end, shape = _plan_finite(t, p, v, float(goal), hot[3], amax)
-                self._prof_type = _SHAPE_TYPE[shape]
-            else:
-                self._segs, self._prof_end, self._prof_type = plan
+            self._segs, self._prof_end, self._prof_type = plan_fast(t, p, v, float(goal), hot[3], amax,
+                                                                    hot[5], hot[6])
         return 0
 
     def _present_position_int(self, t: float) -> int:
         """Present Position at ``t`` (ticks, int; :meth:`_eval` inline), also stored in the table."""
         segs = self._segs
-        i = len(segs) - 1
-        while i > 0 and segs[i][0] > t:
-            i -= 1
+        n = len(segs)
+        i = 0  # the last segment begun by t, searched from the start: where a new plan is
+        while i + 1 < n and segs[i + 1][0] <= t:
+            i += 1
         t0, p0, v0, a = segs[i]
         dt = t - t0
         if dt > 0:

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from sim import SimClock, SimulatedBus
 from sim.motion import _plan_finite
 from sim.protocol import _PREFIX_INFO, PacketParser, build_instruction, destuff
-from sim.stream import plan_common
+from sim.stream import plan_fast
 from sim.table import _SHAPE_TYPE
 
 BAUD = 1_000_000
@@ -105,7 +105,6 @@ def test_fast_paths_are_taken():
     p.goals([2100, 2200, 2300])
     assert s._hot[0] != -1 and s._hot[5] == 2 * s._hot[4]  # planned by the hot path (its cache is set)
     assert p.ref.servo(1)._hot == (-1,)  # never by the general path
-    assert plan_common(0.0, 0.0, 0.0, 100.0, 3000.0, 12000.0, 24000.0, 2 * 3000.0 * 3000.0) is not None
 
 
 EVENTS = st.sampled_from(["none", "none", "pv", "pa", "both_profiles", "torque_off", "torque_on",
@@ -175,14 +174,26 @@ def test_hot_params_follow_each_item_written_at_the_same_instant():
         p.check()
 
 
-@given(st.floats(0, 1e3), st.floats(-1e5, 1e5), st.floats(-5e3, 5e3), st.integers(-10**6, 10**6),
-       st.floats(1.0, 2e4), st.floats(1.0, 2e5))
+@given(st.floats(0, 1e3), st.floats(-1e5, 1e5), st.floats(-5e3, 5e3),
+       st.one_of(st.integers(-10**6, 10**6), st.floats(-1e5, 1e5)), st.floats(1.0, 2e4), st.floats(1.0, 2e5))
 @settings(max_examples=3000, deadline=None)
-def test_plan_common_is_plan_finite(t, p, v, goal, vmax, amax):
-    got = plan_common(t, p, v, float(goal), vmax, amax, 2 * amax, 2 * vmax * vmax)
-    segs, t_end, shape = _plan_finite(t, p, v, float(goal), vmax, amax)
-    if got is not None:
-        assert repr(got) == repr((segs, t_end, _SHAPE_TYPE[shape]))
+def test_plan_fast_is_plan_finite(t, p, v, goal, vmax, amax):
+    """Every branch: from rest, towards the goal, braking first (away from it, or an overshoot), faster
+    than vmax, a goal within 1e-9."""
+    goal = float(goal)
+    segs, t_end, shape = _plan_finite(t, p, v, goal, vmax, amax)
+    got = plan_fast(t, p, v, goal, vmax, amax, 2 * amax, 2 * vmax * vmax)
+    assert repr(got) == repr((segs, t_end, _SHAPE_TYPE[shape]))
+
+
+def test_plan_fast_edge_cases():
+    for args in ((0.0, 10.0, 0.0, 10.0), (0.0, 10.0, 0.0, 10.0 + 1e-10), (1.0, 0.0, 500.0, 1.0),
+                 (1.0, 0.0, 500.0, -100.0), (1.0, 0.0, -500.0, 100.0), (0.0, 0.0, 5000.0, 1e5),
+                 (0.0, 0.0, -5000.0, -1e5), (0.0, 0.0, 3000.0, 0.0), (0.0, -0.0, -0.0, 0.0)):
+        t, p, v, goal = args
+        segs, t_end, shape = _plan_finite(t, p, v, goal, 3126.0, 12206.0)
+        assert repr(plan_fast(t, p, v, goal, 3126.0, 12206.0, 2 * 12206.0, 2 * 3126.0 * 3126.0)) == \
+            repr((segs, t_end, _SHAPE_TYPE[shape]))
 
 
 @given(st.integers(0, 0xFE), st.sampled_from([0x02, 0x03, 0x55, 0x82, 0x83, 0x8A]),
@@ -203,3 +214,29 @@ def test_parser_fast_path_is_the_byte_stream_parser(dev_id, inst, params, flip, 
     assert PacketParser().feed(pkt) == want  # memoised now
     if len(pkt) >= 18:
         assert pkt[:12 - (len(pkt) & 1)] in _PREFIX_INFO
+
+
+def test_a_write_to_any_item_between_two_goals_at_the_same_instant():
+    """Every writable item of the model (EEPROM ones with torque off), written between two goals at the
+    same time, leaves the hot path where the general path is."""
+    spec = SimulatedBus(clock=SimClock()).servos[0].spec
+    skip = {7, 8, 64}  # ID and Baud Rate would take servo 1 off this stream; torque is toggled here
+    items = [it for it in spec.items if it.writable and it.addr not in skip and it.addr < 224]
+    assert len(items) > 20
+    for it in items:
+        p = Pair()
+        p.clock.advance(0.01)
+        p.goals([2100, 2100, 2100])
+        value = it.min if it.min != int.from_bytes(p.fast.servo(1).mem[it.addr:it.addr + it.size], "little",
+                                                      signed=it.min < 0) else it.max
+        data = value.to_bytes(it.size, "little", signed=value < 0)
+        if it.eeprom:
+            p.both(_wr(1, 64, b"\x00"))
+        p.both(_wr(1, it.addr, data))
+        if it.eeprom:
+            p.both(_wr(1, 64, b"\x01"))
+        p.goals([2600, 1500, 2600])
+        p.check()
+        p.clock.advance(0.05)
+        p.goals([2300, 1800, 2400])
+        p.check()
