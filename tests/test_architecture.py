@@ -26,6 +26,7 @@ LAYERS: list[tuple[str, list[str]]] = [
     ("planning: types", ["gimbalctl.planning.types"]),
     ("planning: paths, timing, output", ["gimbalctl.planning.paths", "gimbalctl.planning.timing",
                                         "gimbalctl.planning.output"]),
+    ("planning: refinement, smooth timing", ["gimbalctl.planning.refine", "gimbalctl.planning.smooth"]),
     ("planning: joint path", ["gimbalctl.planning.jointpath"]),
     ("planning: planner", ["gimbalctl.planning.planner"]),
     ("planning", ["gimbalctl.planning"]),

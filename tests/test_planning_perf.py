@@ -60,14 +60,21 @@ def test_rescaled_rows_equal_rebuilt_rows_and_their_solve(seed, n, frac, k):
     inc = timing.Solver(timing.Rows(s, q, m0, m1, V, A))
     inc.solve(None, None)
     inc.rescale(sv, sa)
-    got = inc.solve(None, None)
     ref_rows = timing.Rows(s, q, m0, m1, V, A)
     ref_rows.sv[:], ref_rows.sa[:] = sv, sa
     for c0 in range(0, n - 1, 97):
         ref_rows.fill(np.arange(c0, min(n - 1, c0 + 97)))
     for name in ("gamma", "beta", "p", "r", "lim0", "lim1", "static"):
         assert np.array_equal(getattr(inc.rows, name), getattr(ref_rows, name)), name
-    assert np.array_equal(got.x, timing.Solver(ref_rows).solve(None, None).x)
+
+    def x_or_error(solver):               # a random path with a corner and no stop there: no admissible speed
+        try:
+            return solver.solve(None, None).x
+        except ValueError as err:
+            return str(err)
+
+    got, ref = x_or_error(inc), x_or_error(timing.Solver(ref_rows))
+    assert type(got) is type(ref) and np.array_equal(got, ref)
 
 
 def test_topp_is_time_optimal_under_the_limits_and_resolves_the_same():

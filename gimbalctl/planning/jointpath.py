@@ -13,16 +13,16 @@ import logging
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, cast
+from typing import Literal
 
 import numpy as np
 
 from gimbalctl import lock as _lock
-from gimbalctl import rotation as rt
 from gimbalctl.errors import GimbalLockRefused, UnreachableError
 from gimbalctl.kinematics import JOINT_NAMES, GimbalKinematics, tilt_sheet
 from gimbalctl.planning.paths import MIN_INTERVALS as _MIN_INTERVALS
 from gimbalctl.planning.paths import OrientationPath, initial_samples
+from gimbalctl.planning.refine import MAX_JOINT_STEP, _build_joint_path, parameter_and_tangents
 from gimbalctl.planning.types import (
     BRIDGE_NEGLIGIBLE_DEG,
     BoolArray,
@@ -39,8 +39,7 @@ log = logging.getLogger(__name__)
 __all__ = ["Findings", "build_joint_path", "joint_path", "parameter_and_tangents", "fit_turns", "check_waypoints",
            "check_joint_waypoints"]
 
-_MAX_JOINT_STEP = math.radians(2.0)      # joint path nodes: <= 2 deg of any joint apart (refined near the pole)
-_MIDPOINT_TOL = 1e-5                     # rad: Hermite joint path vs exact IK at interval midpoints
+_MAX_JOINT_STEP = MAX_JOINT_STEP        # joint path nodes: <= 2 deg of any joint apart (refined near the pole)
 _DEV_SUB = 8                             # deviation: line and reference path refined 8x (<= 0.25 deg)
 _SAME_JOINTS_RAD = 1e-9                  # a joint segment shorter than this (rad, every joint) is a hold
 
@@ -75,118 +74,6 @@ class Findings:
 
 def _fmt_joints(j: Iterable[float]) -> str:
     return "(" + ", ".join(f"{n} {math.degrees(float(v)):.1f}" for n, v in zip(JOINT_NAMES, j)) + ") deg"
-
-
-def parameter_and_tangents(path: OrientationPath, kk: IntArray, hh: FloatArray, quats: FloatArray,
-                           joints: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Path parameter s (n,) and per-interval Hermite tangents m0, m1 (n-1, 3) = dq/ds at both ends.
-
-    Orientation-path intervals (both nodes with kk >= 0): s advances by the change of k + h and the
-    tangent is J^-1 omega with omega = 2 vec(dq/dh q*) from a central difference in h on the exact path
-    (evaluated on the interval's own segment, so corners at waypoints are respected). Bridge intervals
-    (a node with kk = -1): straight joint lines, s advances by the joint distance, exact tangent.
-    """
-    on_path = kk >= 0
-    path_iv = on_path[:-1] & on_path[1:]
-    seg = kk[1:].copy()                               # an interval belongs to its right node's segment
-    h_left = np.where(kk[:-1] == kk[1:], hh[:-1], 0.0)
-    h_right = hh[1:]
-    dq = np.diff(joints, axis=0)
-    ds = np.where(path_iv, h_right - h_left, np.linalg.norm(dq, axis=1))
-    ds = np.maximum(ds, 1e-15)
-    s = np.concatenate([[0.0], np.cumsum(ds)])
-    line = dq / ds[:, None]
-    m0 = line.copy()
-    m1 = line.copy()
-    idx = np.flatnonzero(path_iv)
-    if len(idx):
-        k2 = np.concatenate([seg[idx], seg[idx]])
-        j2 = np.concatenate([joints[idx], joints[idx + 1]])
-        if path.ctrl is None:                 # slerp q0 exp(h l): omega = 2 q0 l q0*, constant per segment
-            omega = path.slerp_omega()[k2]
-        else:
-            eps = 1e-6
-            h2 = np.concatenate([h_left[idx], h_right[idx]])
-            qc = np.concatenate([quats[idx], quats[idx + 1]])    # the path at the nodes
-            qp = path.evaluate(k2, h2 + eps)
-            qm = path.evaluate(k2, h2 - eps)
-            qp = np.where(np.sum(qp * qc, axis=1, keepdims=True) < 0, -qp, qp)
-            qm = np.where(np.sum(qm * qc, axis=1, keepdims=True) < 0, -qm, qm)
-            qdot = (qp - qm) / (2 * eps)
-            omega = rt.angular_velocity(qc, qdot)
-        rates = GimbalKinematics.joint_rates(j2, omega)      # NaN at the pole: the line is used there
-        m = len(idx)
-        t0, t1 = rates[:m], rates[m:]
-        bad0 = cast(BoolArray, np.isnan(t0).any(axis=1))     # (m,): the rows are 2-D
-        bad1 = cast(BoolArray, np.isnan(t1).any(axis=1))
-        m0[idx] = np.where(bad0[:, None], line[idx], t0)
-        m1[idx] = np.where(bad1[:, None], line[idx], t1)
-    return s, m0, m1
-
-
-
-def _solve_tagged(kinematics: GimbalKinematics, quats: FloatArray, near: FloatArray, kk: IntArray) -> FloatArray:
-    """IK of a run of path samples; an UnreachableError gets ``segment`` = the segment of the sample that
-    has no solution (a refined sample can graze a limit that the coarse reachability check missed)."""
-    try:
-        return np.asarray(kinematics.inverse(quats, near=near), dtype=float).reshape(-1, 3)
-    except UnreachableError as err:
-        index = getattr(err, "index", None)
-        if index is not None and 0 <= index < len(kk) and kk[index] >= 0:
-            err.segment = int(kk[index])
-        raise
-
-
-def _build_joint_path(path: OrientationPath, kk: IntArray, hh: FloatArray, kinematics: GimbalKinematics,
-                      near: FloatArray) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
-    """Evaluate, solve IK as a path, and refine until the joint path is accurate.
-
-    Intervals are bisected/subdivided while (a) any joint steps more than _MAX_JOINT_STEP or (b) the cubic
-    Hermite joint path (exact Jacobian tangents) misses the IK solution of the exact orientation at the
-    interval midpoint by more than _MIDPOINT_TOL rad (the cubic Hermite error peaks near the midpoint).
-    A jump that survives a 1e-7 gap in h is left alone: the IK had to switch branch there (joint limits);
-    it is bridged later by a joint-space line. Returns quats, joints, kk, hh.
-    """
-    for _ in range(8):
-        quats = path.evaluate(kk, hh)
-        joints = _solve_tagged(kinematics, quats, near, kk)
-        if len(joints) < 2:
-            return quats, joints, kk, hh
-        h_prev = np.where(kk[:-1] == kk[1:], hh[:-1], 0.0)
-        gap = hh[1:] - h_prev
-        step = np.abs(np.diff(joints, axis=0)).max(axis=1)
-        splittable = gap > 1e-7
-        reps_iv = np.where(step > _MAX_JOINT_STEP * 1.0001,
-                           np.minimum(np.ceil(step / _MAX_JOINT_STEP), 400), 1).astype(int)
-        reps_iv[~splittable] = 1
-        if not (reps_iv > 1).any():
-            # midpoint accuracy of the Hermite joint path
-            hm = h_prev + 0.5 * gap
-            k2 = np.empty(2 * len(kk) - 1, dtype=kk.dtype)
-            q2 = np.empty((2 * len(kk) - 1, 4))
-            k2[0::2], q2[0::2] = kk, quats
-            k2[1::2], q2[1::2] = kk[1:], path.evaluate(kk[1:], hm)
-            j2 = _solve_tagged(kinematics, q2, near, k2)
-            _, m0, m1 = parameter_and_tangents(path, kk, hh, quats, joints)
-            herm = 0.5 * (joints[:-1] + joints[1:]) + gap[:, None] * (m0 - m1) / 8.0
-            err = np.abs(herm - j2[1::2]).max(axis=1)
-            err = np.where(np.isfinite(err), err, np.inf)
-            reps_iv = np.where((err > _MIDPOINT_TOL) & splittable, 2, 1)
-            if not (reps_iv > 1).any():
-                return quats, joints, kk, hh
-        reps = np.ones(len(kk), dtype=int)
-        reps[1:] = reps_iv
-        start = np.concatenate([[hh[0]], h_prev])          # the h each group starts from (exclusive)
-        grp = np.repeat(np.arange(len(kk)), reps)
-        first = np.cumsum(reps) - reps
-        j = np.arange(len(grp)) - first[grp] + 1            # 1..reps within each group
-        frac = j / reps[grp]
-        hh = np.where(reps[grp] > 1, start[grp] + (hh[grp] - start[grp]) * frac, hh[grp])
-        kk = kk[grp]
-    quats = path.evaluate(kk, hh)
-    joints = _solve_tagged(kinematics, quats, near, kk)
-    log.debug("joint path refinement stopped after 8 rounds")
-    return quats, joints, kk, hh
 
 
 def _branch_candidates(kinematics: GimbalKinematics, quat: FloatArray, near: FloatArray) -> list[FloatArray]:

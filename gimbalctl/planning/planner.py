@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from gimbalctl import lock as _lock
 from gimbalctl.kinematics import GimbalKinematics
-from gimbalctl.planning import output, timing
+from gimbalctl.planning import output, smooth, timing
 from gimbalctl.planning.jointpath import (
     Findings,
     build_joint_path,
@@ -127,7 +127,8 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
     # waypoint node indices: waypoint 0 is node 0, waypoint k+1 the node (k, h = 1) (or, for a segment
     # without rotation, the node of waypoint k)
     wp_idx = [0]
-    end_nodes = {int(k): int(i) for i, (k, h) in enumerate(zip(kk, hh)) if h == 1.0 and k >= 0}
+    ends = np.flatnonzero((hh == 1.0) & (kk >= 0))
+    end_nodes = dict(zip(kk[ends].tolist(), ends.tolist()))    # the last node of each k
     for k in range(M - 1):
         wp_idx.append(end_nodes.get(k, wp_idx[-1]))
     # path parameter s: k + h on the orientation path (one unit per segment: squad is C1 in h), the joint
@@ -137,6 +138,7 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
     else:
         s = np.zeros(1)
         m0 = m1 = np.zeros((0, 3))
+    del kk, hh, quats                            # not needed further: ~50 B per path node
     stop[0] = stop[-1] = True
     if n > 1:
         stop |= timing.corners(m0, m1)           # a turn of the joint path (bridge ends): at rest there
@@ -263,9 +265,9 @@ def _apply_requested_times(wps: Sequence[Waypoint], tt0: float, seg_nodes: list[
                 stretched = target < mt * (1 - 1e-6)
         reports.append(SegmentReport(k + 1, req, planned, stretched, mt, target_s=target, joint_space=joint))
         planned_clock += planned
-    smooth = not (interpolation == "slerp" or all(f == 1.0 for f in factors))
-    if smooth:
-        tp = timing.smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors, solver)
+    capped = not (interpolation == "slerp" or all(f == 1.0 for f in factors))
+    if capped:
+        tp = smooth.smooth_timed(tp, s, joints, m0, m1, V, A, stop, seg_nodes, reports, factors, solver)
     else:
         tp = timing.scaled(tp, seg_nodes, factors)
     for k, (a, b) in enumerate(seg_nodes):
@@ -273,12 +275,12 @@ def _apply_requested_times(wps: Sequence[Waypoint], tt0: float, seg_nodes: list[
             continue
         r = reports[k]
         planned = float(tp.node_times[b] - tp.node_times[a])
-        if smooth and r.target_s is not None:
+        if capped and r.target_s is not None:
             # the segments of a smooth path are timed together (speed caps, interior checks): judge the
-            # measured time. Within timing.MET_RTOL the target is met; longer is stretched; and a
+            # measured time. Within smooth.MET_RTOL the target is met; longer is stretched; and a
             # feasible time below the uncapped profile's estimate is a smaller minimum feasible time.
             req = r.target_s
-            stretched = planned > req * (1 + timing.MET_RTOL)
+            stretched = planned > req * (1 + smooth.MET_RTOL)
             mf = r.min_feasible_s if r.min_feasible_s is None else min(r.min_feasible_s, planned)
             reports[k] = replace(r, planned_s=planned, stretched=stretched, min_feasible_s=mf)
         else:

@@ -3,8 +3,8 @@
 :func:`topp` times a fixed path q(s) (nodes, cubic Hermite pieces with tangents m0, m1) under per-joint
 velocity and acceleration limits, by reachability on the discretised path (the TOPP-RA formulation: a
 backward pass of controllable sdot^2 bounds, a greedy forward pass, each step a closed-form two-variable
-problem). :func:`resample` puts the result on a uniform time grid; :func:`scaled` and :func:`smooth_timed`
-honour requested segment times. Derivation and measurements: docs/planning.md.
+problem). :func:`resample` puts the result on a uniform time grid; :func:`scaled` honours requested segment
+times (slerp; smooth mode: ``planning.smooth``). Derivation and measurements: docs/planning.md.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from gimbalctl.planning.types import BoolArray, FloatArray, IntArray, SegmentReport, TimedPath
+from gimbalctl.planning.types import BoolArray, FloatArray, IntArray, TimedPath
 
 __all__ = ["TimeParameterisation", "topp", "Rows", "Solver", "resample", "timed_path", "interval_peaks", "corners",
-           "CORNER_RTOL", "scaled", "smooth_timed"]
+           "CORNER_RTOL", "scaled", "MET_RTOL"]
 
 _BIG = 1e300                             # "no bound" that keeps 0 * bound finite
 _PAIRS = {c: np.triu_indices(c, 1) for c in (2, 4, 6, 8)}
@@ -54,10 +54,11 @@ def corners(m0: FloatArray, m1: FloatArray, rtol: float = CORNER_RTOL) -> BoolAr
     differs from m0 of the one on the right by more than rtol of the larger); False at both ends."""
     n = len(m0) + 1
     out = np.zeros(n, dtype=bool)
-    if n > 2:
-        left, right = m1[:-1], m0[1:]
+    for c0 in range(0, n - 2, 65536):             # in blocks: bounded temporaries
+        c1 = min(n - 2, c0 + 65536)
+        left, right = m1[c0:c1], m0[c0 + 1:c1 + 1]
         scale = np.maximum(np.abs(left).max(axis=1), np.abs(right).max(axis=1))
-        out[1:-1] = np.abs(left - right).max(axis=1) > rtol * scale
+        out[1 + c0:1 + c1] = np.abs(left - right).max(axis=1) > rtol * scale
     return out
 
 
@@ -208,7 +209,9 @@ _CHUNK = 1024                             # intervals per block of the vectorise
 
 class Rows:
     """Per-interval constraint data of one joint path under per-joint limits (scaled per interval by sv,
-    sa), independent of caps and stops: gamma, beta, p, r (n-1, 2D), lim0, lim1, static, two_h (n-1,)."""
+    sa), independent of caps and stops: gamma, beta (n-1, 2D), lim0, lim1, static, two_h (n-1,); the
+    backward pass's lines p, r (n-1, 2D) follow from gamma, beta and two_h and are made per block
+    (:meth:`pr`), not kept (96 B per node less)."""
 
     def __init__(self, s: npt.ArrayLike, q: npt.ArrayLike, m0: FloatArray, m1: FloatArray,
                  max_velocity: npt.ArrayLike, max_accel: npt.ArrayLike) -> None:
@@ -223,7 +226,7 @@ class Rows:
         m, C = len(h), 2 * self.q.shape[1]
         self.two_h = 2.0 * h
         self.sv, self.sa = np.ones(m), np.ones(m)
-        self.gamma, self.beta, self.p, self.r = (np.empty((m, C)) for _ in range(4))
+        self.gamma, self.beta = np.empty((m, C)), np.empty((m, C))
         self.lim0, self.lim1, self.static = np.empty(m), np.empty(m), np.empty(m)
         for c0 in range(0, m, _CHUNK):
             self.fill(np.arange(c0, min(m, c0 + _CHUNK)))
@@ -262,12 +265,29 @@ class Rows:
             c2 = beta + (1.0 / two_h)[:, None]
             neg = c2 < 0
             st = np.minimum(st, np.where(neg, gamma / np.where(neg, -c2, 1.0), np.inf).min(axis=1))
-            # lo_c(x) <= (K - x)/(2h):  (beta_c + 1/(2h)) x <= K/(2h) + gamma_c  ->  x <= p K + r
+        self.gamma[ix], self.beta[ix], self.static[ix] = gamma, beta, st
+
+    def pr(self, c0: int, c1: int) -> tuple[FloatArray, FloatArray]:
+        """The backward pass's lines of intervals [c0, c1): lo_c(x) <= (K - x)/(2h), i.e.
+        (beta_c + 1/(2h)) x <= K/(2h) + gamma_c, so x <= p K + r (rows with beta_c + 1/(2h) <= 0: no bound)."""
+        two_h, gamma = self.two_h[c0:c1], self.gamma[c0:c1]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            c2 = self.beta[c0:c1] + (1.0 / two_h)[:, None]
             pos = c2 > 0
             inv_c2 = np.where(pos, 1.0 / c2, 0.0)
-        self.p[ix] = inv_c2 / two_h[:, None]
-        self.r[ix] = np.where(pos, gamma * inv_c2, _BIG)
-        self.gamma[ix], self.beta[ix], self.static[ix] = gamma, beta, st
+            P: FloatArray = inv_c2 / two_h[:, None]
+            R: FloatArray = np.where(pos, gamma * inv_c2, _BIG)
+        return P, R
+
+    @property
+    def p(self) -> FloatArray:
+        """p of every interval (n-1, 2D) (see :meth:`pr`; made on each access)."""
+        return self.pr(0, len(self.two_h))[0]
+
+    @property
+    def r(self) -> FloatArray:
+        """r of every interval (n-1, 2D) (see :meth:`pr`; made on each access)."""
+        return self.pr(0, len(self.two_h))[1]
 
     def node_bounds(self, stop: npt.ArrayLike | None, x_cap: npt.ArrayLike | None) -> FloatArray:
         """S (n,): the static sdot^2 bound of every node (velocity rows, caps, stops, the interval rows)."""
@@ -309,12 +329,12 @@ class Solver:
         rw = self.rows
         S = rw.node_bounds(stop, x_cap)
         if self.last is None:
-            K = _backward(S, rw.p, rw.r)
+            K = _backward(S, rw)
             x = _forward(K, rw.gamma, rw.beta, rw.two_h)
         else:
             S0, K0, x0 = self.last
             rows_ch = np.array(sorted(self.dirty), dtype=np.int64)
-            K = _backward_update(S, rw.p, rw.r, K0, np.union1d(np.flatnonzero(S != S0), rows_ch))
+            K = _backward_update(S, rw, K0, np.union1d(np.flatnonzero(S != S0), rows_ch))
             x = _forward_update(K, rw.gamma, rw.beta, rw.two_h, x0,
                                 np.union1d(np.flatnonzero(K != K0), rows_ch + 1))
         self.dirty.clear()
@@ -339,7 +359,7 @@ def _cluster_ends(ch: IntArray, gap: int = 64) -> tuple[IntArray, IntArray]:
     return ch[first], ch[last]
 
 
-def _backward_update(S: FloatArray, P: FloatArray, R: FloatArray, K0: FloatArray, ch: IntArray) -> FloatArray:
+def _backward_update(S: FloatArray, rows: Rows, K0: FloatArray, ch: IntArray) -> FloatArray:
     """K of :func:`_backward` for S, given K0 of a solve that differed only at the nodes ch (sorted)."""
     K = K0.copy()
     n = len(S)
@@ -354,7 +374,7 @@ def _backward_update(S: FloatArray, P: FloatArray, R: FloatArray, K0: FloatArray
             lo = max(0, b - span)
             sub = S[lo:b + 2].copy()
             sub[-1] = K[b + 1]                        # final above the window
-            Ks = _backward(sub, P[lo:b + 1], R[lo:b + 1])
+            Ks = _backward(sub, rows, lo)
             if lo == 0 or Ks[0] == K0[lo]:
                 break                                 # K meets the previous solve: the same below lo
             span *= 4
@@ -412,12 +432,24 @@ def _rows_list(G: FloatArray, B: FloatArray, line: IntArray, c0: int, c1: int) -
             B[c0 + multi].tolist())
 
 
-def _backward(S: FloatArray, P: FloatArray, R: FloatArray) -> FloatArray:
-    """Controllable sdot^2 bounds: K_{n-1} = S_{n-1}, K_i = max(0, min(S_i, min_c P[i,c] K_{i+1} + R[i,c])).
+def _envelope_pr(rows: Rows, lo: int, x: FloatArray) -> tuple[FloatArray, IntArray]:
+    """:func:`_envelope` of the lines (r, p) of intervals lo, lo + 1, ... at x, made block by block."""
+    out = np.empty(len(x))
+    line = np.empty(len(x), dtype=np.int64)
+    for c0 in range(0, len(x), _CHUNK):
+        c1 = min(len(x), c0 + _CHUNK)
+        P, R = rows.pr(lo + c0, lo + c1)
+        out[c0:c1], line[c0:c1] = _envelope(R, P, x[c0:c1])
+    return out, line
+
+
+def _backward(S: FloatArray, rows: Rows, lo: int = 0) -> FloatArray:
+    """Controllable sdot^2 bounds of nodes lo ... lo + len(S) - 1 (P, R: :meth:`Rows.pr` of their intervals):
+    K_{n-1} = S_{n-1}, K_i = max(0, min(S_i, min_c P[i,c] K_{i+1} + R[i,c])).
     Vectorised where K stays on S (K_{i+1} = S_{i+1} and its step bound >= S_i); Python floats in the
     deceleration ramps, 512 rows at a time, one line where one is the lowest on all of [0, S_{i+1}]."""
     n = len(S)
-    top, line = _envelope(R, P, S[1:])
+    top, line = _envelope_pr(rows, lo, S[1:])
     off = np.flatnonzero(~(top >= S[:-1]))                    # not staying on S at node i
     K = S.copy()
     none: list[Any] = []
@@ -433,7 +465,8 @@ def _backward(S: FloatArray, P: FloatArray, R: FloatArray) -> FloatArray:
         while i >= 0:                                         # off the curve: sequential
             if i < c0:
                 c0 = max(0, i - 511)
-                L, R1, P1, Rl, Pl = _rows_list(R, P, line, c0, i + 1)
+                P, R = rows.pr(lo + c0, lo + i + 1)
+                L, R1, P1, Rl, Pl = _rows_list(R, P, line[c0:i + 1], 0, i + 1 - c0)
                 Sl = S[c0:i + 1].tolist()
             j = i - c0
             si = Sl[j]
@@ -545,156 +578,3 @@ def resample(s: FloatArray, q: FloatArray, m0: FloatArray, m1: FloatArray, tp: T
 
 #: a requested segment time counts as met within this relative tolerance (smooth mode's final accuracy)
 MET_RTOL = 1e-4
-_SPILL_RTOL = 5e-4                        # a neighbour this much slower: move the cap's ramp
-
-
-def smooth_timed(tp: TimeParameterisation, s: FloatArray, joints: FloatArray, m0: FloatArray, m1: FloatArray,
-                 V: FloatArray, A: FloatArray, stop: BoolArray, seg_nodes: list[tuple[int, int]],
-                 reports: Sequence[SegmentReport], factors: list[float],
-                 solver: Solver | None = None) -> TimeParameterisation:
-    """Smooth mode: cap sdot inside each segment that must be slower, so it takes its target time
-    (``SegmentReport.target_s``: the requested time, or what is left until an absolute t). tp is the
-    time-optimal profile; the caps start from it clipped at the cap and are corrected together from TOPP
-    runs on ``solver`` (re-solving only what changed): without the interior check to 1e-5, then with it
-    (``interior_fix="tighten"``) to MET_RTOL; t_k ~ cap^p with p measured from the last two runs, a segment
-    faster than its request capped too, a cap moved inward where its ramp reaches into a slowed neighbour
-    (docs/planning.md, Timing). A segment that cannot be brought to its request keeps its measured time:
-    the planner reports it and marks it stretched when it is longer than requested.
-    """
-    req = [r.target_s for r in reports]
-    nseg = len(seg_nodes)
-
-    def cappable(k: int) -> bool:
-        return req[k] is not None and seg_nodes[k][1] - seg_nodes[k][0] >= 2
-
-    first = [k for k in range(nseg) if factors[k] != 1.0 and cappable(k)]
-    if not first:
-        return tp
-    n = len(s)
-    h = np.diff(s)
-    free_t = [float(tp.node_times[b] - tp.node_times[a]) for a, b in seg_nodes]
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(joints, axis=0), axis=1))])
-    # cheap model, all segments at once: sdot = min(optimal, c_k); bisect log c_k to the requested time
-    seg_iv = np.concatenate([np.arange(seg_nodes[k][0], seg_nodes[k][1]) for k in first])
-    seg_id = np.concatenate([np.full(seg_nodes[k][1] - seg_nodes[k][0], j) for j, k in enumerate(first)])
-    req_arr = np.array([req[k] for k in first], dtype=float)
-    sq = np.sqrt(tp.x)
-    hs = h[seg_iv]
-    lo = np.full(len(first), 1e-9)
-    hi = np.maximum(np.array([sq[seg_nodes[k][0]:seg_nodes[k][1] + 1].max() for k in first]), 2e-9)
-    for _ in range(50):
-        c = np.sqrt(lo * hi)
-        cc = c[seg_id]
-        v0 = np.minimum(sq[seg_iv], cc)
-        v1 = np.minimum(sq[seg_iv + 1], cc)
-        t = np.bincount(seg_id, weights=2 * hs / np.maximum(v0 + v1, 1e-300), minlength=len(first))
-        slow = t > req_arr
-        lo = np.where(slow, c, lo)
-        hi = np.where(slow, hi, c)
-    caps = {k: float(hi[j]) for j, k in enumerate(first)}
-    # nodes of segment k left uncapped at its start and its end (room for the ramps to its neighbours)
-    margin = {k: [0, 0] for k in caps}
-    last: dict[int, tuple[float, float]] = {}                     # the previous (cap, time) of each segment
-    leverage: dict[int, float] = {}                               # d log t / d log cap measured from them
-
-    def capped(k: int) -> tuple[int, int]:
-        a, b = seg_nodes[k]
-        return a + 1 + margin[k][0], b - margin[k][1]             # capped nodes [i0, i1)
-
-    def x_caps() -> FloatArray:
-        x_cap = np.full(n, np.inf)
-        for k, c_k in caps.items():
-            i0, i1 = capped(k)
-            x_cap[i0:i1] = c_k * c_k
-        return x_cap
-
-    def correct(run: TimeParameterisation, rtol: float, ramps: bool) -> bool:
-        """Update the caps (and with ramps the margins) from one run; False when nothing is left to do."""
-        nt = run.node_times
-        t = [float(nt[b] - nt[a]) for a, b in seg_nodes]
-        changed = False
-        binding = {}
-        for k, c_k in list(caps.items()):
-            r = req[k]
-            assert r is not None
-            i0, i1 = capped(k)
-            peak = float(run.x[i0:i1].max())
-            binding[k] = peak >= c_k * c_k * (1 - 1e-6)
-            if abs(t[k] - r) <= rtol * r + 1e-9 or (t[k] > r and not binding[k]):
-                continue                                          # met, or the cap no longer slows it
-            if not binding[k]:                                    # too fast under a cap it does not reach
-                c_k = math.sqrt(peak)
-                last.pop(k, None)
-            # t_k ~ c_k^p: p = -1 when all of the segment is under the cap (less where ramps take a share),
-            # measured from the previous run of the same cap layout, clamped to [-1, -0.25]
-            prev = last.get(k)
-            if prev is not None and abs(math.log(c_k / prev[0])) > 1e-6 and t[k] > 0:
-                leverage[k] = math.log(t[k] / prev[1]) / math.log(c_k / prev[0])
-            p = min(-0.25, max(-1.0, leverage.get(k, -1.0)))
-            last[k] = (c_k, t[k])
-            caps[k] = c_k * (t[k] / r) ** (-1.0 / p)
-            changed = True
-        for k in range(nseg):                                     # faster than requested: cap it too
-            r = req[k]
-            if k in caps or not cappable(k) or r is None or t[k] >= r * (1 - rtol):
-                continue
-            a, b = seg_nodes[k]
-            caps[k] = float(np.sqrt(run.x[a + 1:b].max())) * t[k] / r
-            margin[k] = [0, 0]
-            binding[k] = True
-            changed = True
-        for k in list(caps) if ramps else ():                    # ramps reaching into slowed neighbours
-            a, b = seg_nodes[k]
-            for side, j, node in ((0, k - 1, a), (1, k + 1, b)):
-                if not 0 <= j < nseg or stop[node]:
-                    continue
-                ja, jb = seg_nodes[j]
-                if jb - ja < 1:
-                    continue
-                rj = req[j]
-                want = rj if (j in caps and rj is not None) else free_t[j]
-                if t[j] <= want * (1 + _SPILL_RTOL) or (j in caps and leverage.get(j, -1.0) < -0.5):
-                    continue                                      # on time, or its own cap can still fix it
-                # the ramp: the shared node well below the uncapped profile (1 %: the runs here skip the
-                # interior check, which the uncapped profile has), the run rising from it into j (it
-                # decelerates into k), and the nodes of j after it that are still well below
-                inner = np.arange(node - 1, ja, -1) if side == 0 else np.arange(node + 1, jb)
-                xr = run.x[inner]
-                if not (len(inner) and run.x[node] < tp.x[node] * 0.99 and xr[0] > run.x[node]):
-                    continue
-                ok = (xr > np.concatenate([[run.x[node]], xr[:-1]])) & (xr < tp.x[inner] * 0.99)
-                m = len(inner) if ok.all() else int(np.argmin(ok))
-                far = int(inner[m - 1]) if m else node
-                d = abs(float(cum[node] - cum[far]))
-                i0, i1 = capped(k)
-                if side == 0:
-                    need = (cum[i0] - cum[a] + d) * 1.25 + 1e-12
-                    new = int(np.searchsorted(cum[a + 1:b], cum[a] + need))   # cap starts at node a + 1 + new
-                else:
-                    need = (cum[b] - cum[i1 - 1] + d) * 1.25 + 1e-12
-                    # the last capped node b - 1 - new: the last node of k with cum <= cum[b] - need
-                    new = b - a - int(np.searchsorted(cum[a:b], cum[b] - need, side="right"))
-                other = margin[k][1 - side]
-                new = min(new, b - a - 3 - other)                 # keep two capped nodes (one interval)
-                if new > margin[k][side]:
-                    margin[k][side] = new
-                    last.pop(k, None)
-                    leverage.pop(k, None)
-                    changed = True
-        return changed
-
-    if solver is None:
-        solver = Solver(Rows(s, joints, m0, m1, V, A))
-    best = tp
-    for _ in range(16):
-        best = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_caps(), check_interior=False, solver=solver)
-        if not correct(best, 1e-5, True):
-            break
-    # the final profile with the interior limit check, fixed locally; where that moved a segment's time
-    # by more than MET_RTOL, a few more corrections with the check on
-    final = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_caps(), interior_fix="tighten", solver=solver)
-    for _ in range(4):
-        if not correct(final, MET_RTOL, False):
-            break
-        final = topp(s, joints, m0, m1, V, A, stop=stop, x_cap=x_caps(), interior_fix="tighten", solver=solver)
-    return final
