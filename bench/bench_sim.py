@@ -1,6 +1,6 @@
 """Benchmark: one 3-servo Sync Write + Sync Read cycle through the real dynamixel-sdk.
 
-Three transports, measured in one run, interleaved in rounds so that machine load affects them
+Four transports, measured in one run, interleaved in rounds so that machine load affects them
 alike:
 
 * ``canned``  - a PortHandler whose serial object replays pre-recorded reply bytes: the
@@ -9,7 +9,7 @@ alike:
   cycle, clock advanced 10 ms per cycle);
 * ``pty``     - the stock PortHandler on the pty of ``python -m sim`` running in a separate
   process (wall clock, servos moving);
-* ``floor``   - the same SimPortHandler glue on a bare stand-in for the servo model doing only
+* ``bare``    - the same SimPortHandler glue on a bare stand-in for the servo model doing only
   the work this model cannot skip (the CRC check of each request, one profile plan per goal with
   sim.stream.plan_fast, the position evaluated per read, three status packets and their CRCs;
   none of the checks): what any implementation of this model costs at least; it shows how far a
@@ -91,7 +91,7 @@ class CannedPort(PortHandler):
         return True
 
 
-class FloorModel:
+class BareModel:
     """The irreducible work of the servo model for this cycle, none of its checks (see the docstring).
     ``process(data, baud)`` has the signature of SimulatedBus.process."""
 
@@ -194,8 +194,8 @@ def _stats(samples: list[float]) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cycles", type=int, default=4000, help="cycles per transport (default 4000)")
-    ap.add_argument("--rounds", type=int, default=8, help="interleaved rounds (default 8)")
+    ap.add_argument("--cycles", type=int, default=8000, help="cycles per transport (default 8000)")
+    ap.add_argument("--rounds", type=int, default=16, help="interleaved rounds (default 16)")
     ap.add_argument("--breakdown", action="store_true", help="also time the simulator's parts inside the loop")
     args = ap.parse_args(argv)
     load0 = _load()
@@ -221,12 +221,12 @@ def main(argv=None) -> int:
     canned_port.openPort()
     canned = Cycle(canned_port)
 
-    # the model's floor, through the same serial glue
-    fclock = SimClock()
-    floor_port = SimPortHandler(SimulatedBus(clock=fclock))
-    floor_port.openPort()
-    floor_port.ser._process = FloorModel(fclock).process
-    floor = Cycle(floor_port, on_cycle=lambda: fclock.advance(0.010))
+    # the bare model, through the same serial glue
+    bclock = SimClock()
+    bare_port = SimPortHandler(SimulatedBus(clock=bclock))
+    bare_port.openPort()
+    bare_port.ser._process = BareModel(bclock).process
+    bare = Cycle(bare_port, on_cycle=lambda: bclock.advance(0.010))
 
     # pty, server in its own process
     proc = subprocess.Popen([sys.executable, "-m", "sim"], cwd=REPO, stdout=subprocess.PIPE,
@@ -239,11 +239,12 @@ def main(argv=None) -> int:
         _torque_on(pty_port)
         pty = Cycle(pty_port)
 
-        for c in (canned, inproc, pty, floor):  # warm-up
+        for c in (canned, inproc, pty, bare):  # warm-up
             c.run(200)
             c.failures = 0
-        res = {"canned": [], "inproc": [], "pty": [], "floor": []}
+        res = {"canned": [], "inproc": [], "pty": [], "bare": []}
         round_ratio = []  # inproc median / canned median, per round
+        bare_ratio = []  # the same for bare
         per = max(1, args.cycles // args.rounds)
         for _ in range(args.rounds):
             c = canned.run(per)
@@ -251,7 +252,9 @@ def main(argv=None) -> int:
             res["canned"] += c
             res["inproc"] += i
             res["pty"] += pty.run(per)
-            res["floor"] += floor.run(per)
+            b = bare.run(per)
+            res["bare"] += b
+            bare_ratio.append(statistics.median(b) / statistics.median(c))
             round_ratio.append(statistics.median(i) / statistics.median(c))
         pty_port.closePort()
     finally:
@@ -259,14 +262,14 @@ def main(argv=None) -> int:
         proc.wait(timeout=5)
 
     med = {k: _stats(v) for k, v in res.items()}
-    fails = {"canned": canned.failures, "inproc": inproc.failures, "pty": pty.failures, "floor": floor.failures}
+    fails = {"canned": canned.failures, "inproc": inproc.failures, "pty": pty.failures, "bare": bare.failures}
     floor = med["canned"][0]
     print(f"3-servo Sync Write + Sync Read cycle via dynamixel-sdk "
           f"({len(res['canned'])} cycles each, {args.rounds} interleaved rounds, "
           f"python {sys.version.split()[0]}, {os.cpu_count()} cpus)")
     print(f"load average at the start {load0}, at the end {_load()}")
     print(f"{'transport':10s} {'median us':>10s} {'p99 us':>10s} {'x canned':>9s} {'failed':>7s}")
-    for k in ("canned", "inproc", "pty", "floor"):
+    for k in ("canned", "inproc", "pty", "bare"):
         m, p = med[k]
         print(f"{k:10s} {m:10.1f} {p:10.1f} {m / floor:9.2f} {fails[k]:7d}")
     rr = sorted(round_ratio)
@@ -278,8 +281,9 @@ def main(argv=None) -> int:
     print(f"{'PASS' if ok_in else 'MISS'}  inproc median <= 1.5x canned median: {ratio:.2f}x "
           f"({med['inproc'][0]:.1f} us vs {floor:.1f} us)")
     print(f"{'PASS' if ok_pty else 'MISS'}  pty median <= 300 us: {med['pty'][0]:.1f} us")
-    print(f"(the model's floor is {med['floor'][0] / floor:.2f}x canned: the least this servo model costs "
-          f"through this glue, without any of its checks)")
+    br = sorted(bare_ratio)
+    print(f"(bare: {med['bare'][0] / floor:.2f}x canned, per round {br[0]:.2f}-{br[-1]:.2f}: the least this "
+          f"servo model costs through this glue with none of its checks, the floor under any faster implementation)")
     if args.breakdown:
         breakdown(inproc, sim_port, reply, clock)
     return 0
