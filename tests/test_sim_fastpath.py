@@ -111,7 +111,7 @@ EVENTS = st.sampled_from(["none", "none", "pv", "pa", "both_profiles", "torque_o
                           "stall", "unstall", "overload", "watchdog", "limits", "time_based", "same_goal"])
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.lists(st.integers(-150, 150), min_size=3, max_size=3),
                           st.sampled_from([0.0, 0.0005, 0.01, 0.01, 0.05, 0.3, 2.5]), EVENTS),
                 min_size=1, max_size=40))
