@@ -2,10 +2,10 @@
 and the velocity-based profile it starts, and the Present Position a Sync Read answers.
 
 Same checks, effects and floating-point arithmetic (operation for operation) as the general paths of
-:class:`sim.servo.VirtualServo` and :func:`sim.motion.plan_segments`; only fewer interpreter steps:
-the Position Limits and profile limits kept per table epoch, the common profile (moving towards the goal
-without overshoot, or from rest) planned inline, anything else by the general planner. Tests compare
-both paths byte for byte (tests/test_sim_fastpath.py).
+:class:`sim.servo.VirtualServo` and :func:`sim.motion.plan_segments`; only fewer interpreter steps: the
+range a goal must be in and the profile limits kept per table epoch, the velocity-based profile planned
+by :func:`plan_fast` (the general planner with its constants precomputed), other profiles by the
+general path. Tests compare both paths step by step (tests/test_sim_fastpath.py).
 """
 
 from __future__ import annotations
