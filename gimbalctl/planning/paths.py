@@ -33,6 +33,8 @@ class OrientationPath:
         self.angles: FloatArray = rt.quat_angle(quats_wp[:-1], quats_wp[1:]) if M > 1 else np.zeros(0)
         self.ctrl: FloatArray | None = None
         self._omega: FloatArray | None = None
+        #: (key, s, m0, m1) of the last refinement's tangents (``refine.parameter_and_tangents``)
+        self.kept_tangents: tuple[tuple[bytes, bytes, bytes], FloatArray, FloatArray, FloatArray] | None = None
         if interpolation == "smooth" and M > 2:
             qi = quats_wp
             ctrl = qi.copy()

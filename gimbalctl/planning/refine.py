@@ -29,14 +29,31 @@ _MAX_JOINT_STEP, _MIDPOINT_TOL = MAX_JOINT_STEP, MIDPOINT_TOL
 
 
 def parameter_and_tangents(path: OrientationPath, kk: IntArray, hh: FloatArray, quats: FloatArray,
-                           joints: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+                           joints: FloatArray, *, keep: bool = False) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Path parameter s (n,) and per-interval Hermite tangents m0, m1 (n-1, 3) = dq/ds at both ends.
 
     Orientation-path intervals (both nodes with kk >= 0): s advances by the change of k + h and the
     tangent is J^-1 omega with omega = 2 vec(dq/dh q*) from a central difference in h on the exact path
     (evaluated on the interval's own segment, so corners at waypoints are respected). Bridge intervals
     (a node with kk = -1): straight joint lines, s advances by the joint distance, exact tangent.
+    ``keep``: remember the result on ``path`` (paths up to _KEEP_NODES nodes), so a later call with the
+    same nodes (the planner's, after a refinement that ended on them) returns copies of it.
     """
+    key = (kk.tobytes(), hh.tobytes(), joints.tobytes()) if len(kk) <= _KEEP_NODES else None
+    kept = path.kept_tangents
+    if key is not None and kept is not None and kept[0] == key:
+        return kept[1].copy(), kept[2].copy(), kept[3].copy()
+    s, m0, m1 = _parameter_and_tangents(path, kk, hh, quats, joints)
+    if keep and key is not None:
+        path.kept_tangents = (key, s, m0, m1)
+    return s, m0, m1
+
+
+_KEEP_NODES = 65536
+
+
+def _parameter_and_tangents(path: OrientationPath, kk: IntArray, hh: FloatArray, quats: FloatArray,
+                            joints: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     on_path = kk >= 0
     path_iv = on_path[:-1] & on_path[1:]
     seg = kk[1:].copy()                               # an interval belongs to its right node's segment
@@ -160,7 +177,7 @@ def _refine_piece(path: OrientationPath, kk: IntArray, hh: FloatArray, kinematic
             k2[0::2], q2[0::2] = kk, quats
             k2[1::2], q2[1::2] = kk[1:], path.evaluate(kk[1:], hm)
             j2 = _solve_tagged(kinematics, q2, near, k2)
-            _, m0, m1 = parameter_and_tangents(path, kk, hh, quats, joints)
+            _, m0, m1 = parameter_and_tangents(path, kk, hh, quats, joints, keep=True)
             herm = 0.5 * (joints[:-1] + joints[1:]) + gap[:, None] * (m0 - m1) / 8.0
             err = np.abs(herm - j2[1::2]).max(axis=1)
             err = np.where(np.isfinite(err), err, np.inf)
