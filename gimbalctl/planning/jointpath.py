@@ -440,7 +440,8 @@ def _joint_path_once(path: OrientationPath, kk: IntArray, hh: FloatArray, kinema
     K, H, Qs, J, ST = [], [], [], [], []
     cur = near
     for p0, p1, run in bounds:
-        q_, j_, k_, h_ = _build_joint_path(path, kk[p0:p1 + 1], hh[p0:p1 + 1], kinematics, cur)
+        q_, j_, k_, h_ = _build_joint_path(path, kk[p0:p1 + 1], hh[p0:p1 + 1], kinematics, cur,
+                                           quats0[p0:p1 + 1])
         K.append(k_)
         H.append(h_)
         Qs.append(q_)

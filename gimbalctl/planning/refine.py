@@ -119,7 +119,8 @@ _PIECE_NODES = 4096                      # refine a long path in pieces of about
 
 
 def _build_joint_path(path: OrientationPath, kk: IntArray, hh: FloatArray, kinematics: GimbalKinematics,
-                      near: FloatArray) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
+                      near: FloatArray, quats0: FloatArray | None = None) -> tuple[FloatArray, FloatArray, IntArray,
+                                                                                   FloatArray]:
     """:func:`_refine_piece` of a long path in pieces cut at waypoint nodes (h = 1), each continuing the IK
     from the joints the previous one ended at (its last node is the next one's first, dropped there):
     refinement is per interval, so the temporaries stay bounded by the piece, not the path."""
@@ -133,11 +134,12 @@ def _build_joint_path(path: OrientationPath, kk: IntArray, hh: FloatArray, kinem
         cuts.append(int(ends[j]))
     cuts.append(n - 1)
     if len(cuts) == 2:
-        return _refine_piece(path, kk, hh, kinematics, near)
+        return _refine_piece(path, kk, hh, kinematics, near, quats0)
     Qs, J, K, H = [], [], [], []
     cur = near
     for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
-        q_, j_, k_, h_ = _refine_piece(path, kk[a:b + 1], hh[a:b + 1], kinematics, cur)
+        q_, j_, k_, h_ = _refine_piece(path, kk[a:b + 1], hh[a:b + 1], kinematics, cur,
+                                       None if quats0 is None else quats0[a:b + 1])
         cur = j_[-1]
         d = 0 if i == 0 else 1
         Qs.append(q_[d:])
@@ -148,7 +150,8 @@ def _build_joint_path(path: OrientationPath, kk: IntArray, hh: FloatArray, kinem
 
 
 def _refine_piece(path: OrientationPath, kk: IntArray, hh: FloatArray, kinematics: GimbalKinematics,
-                  near: FloatArray) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
+                  near: FloatArray, quats0: FloatArray | None = None) -> tuple[FloatArray, FloatArray, IntArray,
+                                                                               FloatArray]:
     """Evaluate, solve IK as a path, and refine until the joint path is accurate.
 
     Intervals are bisected/subdivided while (a) any joint steps more than _MAX_JOINT_STEP or (b) the cubic
@@ -157,8 +160,8 @@ def _refine_piece(path: OrientationPath, kk: IntArray, hh: FloatArray, kinematic
     A jump that survives a 1e-7 gap in h is left alone: the IK had to switch branch there (joint limits);
     it is bridged later by a joint-space line. Returns quats, joints, kk, hh.
     """
+    quats = path.evaluate(kk, hh) if quats0 is None else quats0
     for _ in range(8):
-        quats = path.evaluate(kk, hh)
         joints = _solve_tagged(kinematics, quats, near, kk)
         if len(joints) < 2:
             return quats, joints, kk, hh
@@ -193,7 +196,10 @@ def _refine_piece(path: OrientationPath, kk: IntArray, hh: FloatArray, kinematic
         frac = j / reps[grp]
         hh = np.where(reps[grp] > 1, start[grp] + (hh[grp] - start[grp]) * frac, hh[grp])
         kk = kk[grp]
-    quats = path.evaluate(kk, hh)
+        split = reps[grp] > 1                            # the nodes of split intervals (new h): evaluated
+        quats = quats[grp]
+        if split.any():
+            quats[split] = path.evaluate(kk[split], hh[split])
     joints = _solve_tagged(kinematics, quats, near, kk)
     log.debug("joint path refinement stopped after 8 rounds")
     return quats, joints, kk, hh

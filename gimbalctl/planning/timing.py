@@ -309,7 +309,8 @@ class Rows:
 class Solver:
     """The reachability solve of one path (:class:`Rows`) for caps and stops that change between solves:
     after the first, only the windows where bounds or rows changed are recomputed (backward below a change
-    until K meets the previous K, forward above it until x does): a full solve's result, bit for bit."""
+    until K meets the previous K, forward above it until x does; a window that has not met it yet is
+    continued from where it stopped): a full solve's result, bit for bit."""
 
     def __init__(self, rows: Rows) -> None:
         self.rows = rows
@@ -370,15 +371,16 @@ def _backward_update(S: FloatArray, rows: Rows, K0: FloatArray, ch: IntArray) ->
     while j >= 0:
         b = min(int(ch[j]), n - 2)
         span = b - int(first[j]) + 64
-        while True:
+        top = b                                       # K above top is final
+        while True:                                   # windows [b - span, b], then 4x as far, continued
             lo = max(0, b - span)
-            sub = S[lo:b + 2].copy()
-            sub[-1] = K[b + 1]                        # final above the window
-            Ks = _backward(sub, rows, lo)
-            if lo == 0 or Ks[0] == K0[lo]:
+            sub = S[lo:top + 2].copy()
+            sub[-1] = K[top + 1]                      # final above the window
+            K[lo:top + 1] = _backward(sub, rows, lo)[:-1]
+            if lo == 0 or K[lo] == K0[lo]:
                 break                                 # K meets the previous solve: the same below lo
+            top = lo - 1
             span *= 4
-        K[lo:b + 1] = Ks[:-1]
         j = int(np.searchsorted(ch, lo, side="left")) - 1     # the next change below the window
     return K
 
@@ -395,13 +397,15 @@ def _forward_update(K: FloatArray, G: FloatArray, B: FloatArray, two_h: FloatArr
     while j < len(ch):
         a = int(ch[j]) - 1                            # x_a is final
         span = int(last[j]) - a + 64
-        while True:
+        bottom = a                                    # x up to bottom is final
+        while True:                                   # windows [a, a + span], then 4x as far, continued
             hi = min(n - 1, a + span)
-            xs = _forward(K[a:hi + 1], G[a:hi], B[a:hi], two_h[a:hi], x_start=float(x[a]))
-            if hi == n - 1 or xs[-1] == x0[hi]:
+            x[bottom:hi + 1] = _forward(K[bottom:hi + 1], G[bottom:hi], B[bottom:hi], two_h[bottom:hi],
+                                        x_start=float(x[bottom]))
+            if hi == n - 1 or x[hi] == x0[hi]:
                 break                                 # x meets the previous solve: the same above hi
+            bottom = hi
             span *= 4
-        x[a:hi + 1] = xs
         j = int(np.searchsorted(ch, hi, side="right"))        # the next change above the window
     return x
 
