@@ -74,9 +74,10 @@ def write_file(tmp_path, points, interpolation, name):
         if i == 0:
             lines.append("t = 0.0")
         elif key == "duration":
+            t += d                                   # the file's clock: times written must increase
             lines.append(f"duration = {d:.6f}")
         elif key == "t":
-            t += 2 * d
+            t += d
             lines.append(f"t = {t:.6f}")
         lines.append("")
     path = tmp_path / f"{name}.toml"
