@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, NoReturn
 
@@ -23,6 +22,7 @@ import numpy.typing as npt
 
 # rotation._tie_sign: the canonical-sign rule for w == 0, shared with quat_canonical
 from gimbalctl.errors import ConfigError, UnreachableError
+from gimbalctl.ikpath import BLOCK, branch_a_block, solve_path
 from gimbalctl.rotation import _tie_sign, quat_angle, quat_conjugate, quat_multiply, quat_to_rotvec, validate_quat
 from gimbalctl.units import joint_to_servo, servo_to_joint
 
@@ -42,11 +42,6 @@ JOINT_NAMES = ("pan", "tilt", "roll")
 _TWO_PI = 2.0 * math.pi
 _PI = math.pi
 _LIMIT_TOL = 1e-12  # rad: a value this close outside a limit is clipped onto it
-_BLOCK = 8192  # samples per vectorised block (keeps temporaries in cache)
-_SMALL = 20  # paths up to this long are solved in plain floats (less overhead than numpy)
-_LOCAL = threading.local()  # per-thread workspace of the path solver (one block of branch A)
-_ABCD = np.array([[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 1.0], [1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0]])
-_SIGN_B = np.array([[1.0], [-1.0], [1.0]])  # branch B = (pan + pi, pi - tilt, roll + pi) = _SIGN_B * A + pi
 
 #: The chain as an Euler sequence of :mod:`gimbalctl.rotation` (scipy notation): intrinsic z-y'-x'',
 #: R = Rz(pan) @ Ry(tilt) @ Rx(roll). The one place this string is written.
@@ -106,6 +101,7 @@ class GimbalKinematics:
         self._w = [float(v) for v in self.weights]
         self._lo_finite, self._hi_finite = [math.isfinite(v) for v in self._lo], [math.isfinite(v) for v in self._hi]
         self._unlimited = [not (a or b) for a, b in zip(self._lo_finite, self._hi_finite)]
+        self._limited = [j for j in range(3) if not self._unlimited[j]]
 
     @staticmethod
     def _vec3(v: npt.ArrayLike, name: str) -> FloatArray:
@@ -237,32 +233,9 @@ class GimbalKinematics:
         (-2 pi, 2 pi), not wrapped), |cos tilt|, the pole half angles hs, hd (up: pan - roll = 2 hd; down:
         pan + roll = 2 hs) and 2 |q|^2, each (N,). In cache-sized blocks (about 2x faster)."""
         res = np.empty((11, q.shape[0]))
-        for s in range(0, q.shape[0], _BLOCK):
-            GimbalKinematics._branch_a_block(q[s:s + _BLOCK], res[:, s:s + _BLOCK])
+        for s in range(0, q.shape[0], BLOCK):
+            branch_a_block(q[s:s + BLOCK], res[:, s:s + BLOCK])
         return res[0], res[1], res[2], res[3], res[4], res[5], res[6]
-
-    @staticmethod
-    def _branch_a_block(qq: FloatArray, r: FloatArray) -> None:
-        """:meth:`_branch_a` of one block qq (m, 4) into the rows of r (11, m): the 7 results, then 4 of scratch."""
-        w = qq[:, 0]
-        # canonical sign (w > 0, ties by x, y, z): q and -q then give bit-identical joints
-        sgn = np.copysign(1.0, w)
-        if not w.all():
-            sgn = np.where(w == 0, _tie_sign(qq[:, 1], qq[:, 2], qq[:, 3]), sgn)
-        abcd = r[7:11]
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            np.matmul(_ABCD, qq.T, out=abcd)  # exact: each row is one sum or difference of two components
-            abcd *= sgn
-            np.arctan2(abcd[1::2], abcd[0::2], out=r[4:6])  # hs = atan2(b, a), hd = atan2(d, c)
-            abcd *= abcd
-            n12 = abcd[0::2]
-            n12 += abcd[1::2]  # s1 = a^2 + b^2, s2 = c^2 + d^2
-            np.add(n12[0], n12[1], out=r[6])
-            np.sqrt(n12, out=n12)
-            np.subtract(2.0 * np.arctan2(n12[1], n12[0]), 0.5 * np.pi, out=r[1])  # tilt
-            np.divide(n12[0] * n12[1] * 2.0, r[6], out=r[3])  # |cos tilt|
-            np.add(r[4], r[5], out=r[0])
-            np.subtract(r[4], r[5], out=r[2])
 
     @staticmethod
     def _branch_a_scalar(w: float, x: float, y: float, z: float) -> _BranchAScalar:
@@ -321,19 +294,34 @@ class GimbalKinematics:
         """One sample near ``ref`` (3 floats; None: principal branch A): (joints, branch 0/1), None if none fits."""
         if cos_tilt < self.pole_tol:
             return self._solve_pole(tilt, hs, hd, ref)
-        base_b = (pan + _PI, _PI - tilt, roll + _PI)
-        base_a = (pan, tilt, roll)
         if ref is None:
             base_a = (self._wrap(pan), tilt, self._wrap(roll))
             cand = self._candidate(base_a, base_a)
             if cand is not None:
                 return cand, 0
             ref = [0.0, 0.0, 0.0]
-        ca = self._candidate(base_a, ref)
-        cb = self._candidate(base_b, ref)
+        # each joint of both branches at its turn copy nearest ref (as _candidate, inline: a control tick's cost)
+        (r0, r1, r2), tp, lo, hi, w = ref, _TWO_PI, self._lo, self._hi, self._w
+        a0, a1 = pan + tp * round((r0 - pan) / tp), tilt + tp * round((r1 - tilt) / tp)
+        a2 = roll + tp * round((r2 - roll) / tp)
+        ca: list[float] | None = [a0, a1, a2]
+        if lo[0] <= a0 <= hi[0] and lo[1] <= a1 <= hi[1] and lo[2] <= a2 <= hi[2]:
+            # branch B differs by pi in pan and roll: its cost is at least this bound (with a margin for rounding)
+            e0, e2 = abs(a0 - r0), abs(a2 - r2)
+            if (e0 < _PI and e2 < _PI and w[0] * (a0 - r0) ** 2 + w[1] * (a1 - r1) ** 2 + w[2] * (a2 - r2) ** 2 + 1e-9
+                    < w[0] * (_PI - e0) ** 2 + w[2] * (_PI - e2) ** 2):
+                return ca, 0  # type: ignore[return-value]
+        else:
+            ca = self._candidate((pan, tilt, roll), ref)
+        b0, b1, b2 = pan + _PI, _PI - tilt, roll + _PI
+        cb: list[float] | None = [b0 + tp * round((r0 - b0) / tp), b1 + tp * round((r1 - b1) / tp),
+                                  b2 + tp * round((r2 - b2) / tp)]
+        if not (lo[0] <= cb[0] <= hi[0] and lo[1] <= cb[1] <= hi[1] and lo[2] <= cb[2] <= hi[2]):  # type: ignore[index]
+            cb = self._candidate((b0, b1, b2), ref)
         if ca is None:
             return None if cb is None else (cb, 1)
-        if cb is None or self._cost(ca, ref) <= self._cost(cb, ref):
+        if cb is None or (w[0] * (ca[0] - r0) ** 2 + w[1] * (ca[1] - r1) ** 2 + w[2] * (ca[2] - r2) ** 2
+                          <= w[0] * (cb[0] - r0) ** 2 + w[1] * (cb[1] - r1) ** 2 + w[2] * (cb[2] - r2) ** 2):
             return ca, 0
         return cb, 1
 
@@ -419,7 +407,7 @@ class GimbalKinematics:
         if arr.ndim == 0 or arr.shape[-1] != 4 or not math.isfinite(float(arr.sum())):
             validate_quat(arr, "q")  # raises with the standard message (a finite sum: no NaN / inf)
         flat = arr.reshape(-1, 4)
-        return self._solve_path(arr, flat, ref0).reshape(arr.shape[:-1] + (3,))
+        return solve_path(self, arr, flat, ref0).reshape(arr.shape[:-1] + (3,))
 
     def _solve_one(self, arr: FloatArray, row: FloatArray, v: list[float], ref: list[float] | None) -> _Solution | None:
         """One quaternion (``row``; 4 floats ``v``; ``arr`` for messages) near ``ref`` in plain floats, or None."""
@@ -441,126 +429,6 @@ class GimbalKinematics:
         if not (math.isfinite(ref[0]) and math.isfinite(ref[1]) and math.isfinite(ref[2])):
             self._joints(vals, "near")
         return ref
-
-    def _solve_path(self, arr: FloatArray, q: FloatArray, ref0: list[float] | None) -> FloatArray:
-        """Greedy path solve (each sample nearest the previous solution) of q (N, 4) (``arr``: the caller's array,
-        for messages): (N, 3). Vectorised by stretches within cache-sized blocks, branch A of one block at a time in
-        a per-thread workspace (no temporaries of the path's size); a short path sample by sample in plain floats."""
-        n = q.shape[0]
-        if n <= _SMALL:
-            rows = []
-            for i, v in enumerate(q.tolist()):
-                res = self._solve_one(arr, q[i], v, ref0)
-                if res is None:
-                    validate_quat(arr, "q")  # a bad quaternion further on is reported first
-                    self._raise_unreachable(q[i], i)
-                rows.append(ref0 := res[0])
-            return np.array(rows, dtype=float).reshape(-1, 3)
-        out = np.empty((n, 3))
-        ws = getattr(_LOCAL, "ws", None)
-        if ws is None:
-            ws = _LOCAL.ws = np.empty((11, _BLOCK))
-        wl, wcol = self._w, (None if self._w == [1.0, 1.0, 1.0] else self.weights[:, None])
-        limited = [j for j in range(3) if not self._unlimited[j]]
-        joints: list[float] = []
-        branch, i, chunk = 0, 1, _BLOCK
-        for bs in range(0, n, _BLOCK):
-            be = min(n, bs + _BLOCK)
-            qq, r = q[bs:be], ws[:, :be - bs]
-            self._branch_a_block(qq, r)
-            if not (r[6].min() > 0 and r[6].max() < math.inf):
-                validate_quat(arr, "q")  # zero quaternions raise
-                qq = qq / np.max(np.abs(qq), axis=1, keepdims=True)  # huge or tiny components
-                self._branch_a_block(qq, r)
-            regular = r[3] >= self.pole_tol
-            reg_all = bool(regular.all())
-            blk = (arr, out, r, qq, bs)
-            if bs == 0:
-                joints, branch = self._path_sample(blk, 0, ref0)
-            while i < be:
-                end = min(be, i + chunk)
-                m, s0, s1 = end - i, i - bs, end - bs
-                sq = r[0:3, s0:s1]
-                if branch:
-                    sq = sq * _SIGN_B + _PI
-                # turn-unwrap the hypothesis branch along the stretch, starting near the previous joints
-                k0 = [round((p - c) / _TWO_PI) for p, c in zip(joints, sq[:, 0].tolist())]
-                seq = sq + np.array([[_TWO_PI * k] for k in k0])
-                if m > 1:  # tilt of one branch spans at most pi: no wraps inside the stretch
-                    dk = np.subtract(sq[0::2, :-1], sq[0::2, 1:])
-                    for j, big in enumerate(np.abs(dk).max(axis=1).tolist()):
-                        if big * (1.0 / _TWO_PI) > 0.5:  # a wrap of pan (or roll) inside the stretch
-                            kk = np.cumsum(np.rint(dk[j] * (1.0 / _TWO_PI)))
-                            kk += k0[2 * j]
-                            np.add(sq[2 * j, 1:], _TWO_PI * kk, out=seq[2 * j, 1:])
-                dif = np.empty((3, m))
-                np.subtract(seq[:, 0], joints, out=dif[:, 0])
-                np.subtract(seq[:, 1:], seq[:, :-1], out=dif[:, 1:])
-                ok, sure = regular[s0:s1], reg_all  # sure: ok is known to be all True
-                lo_s, hi_s = seq.min(axis=1).tolist(), seq.max(axis=1).tolist()
-                for j in limited:
-                    if not self._lo[j] <= lo_s[j] <= hi_s[j] <= self._hi[j]:
-                        ok, sure = ok & (seq[j] >= self._lo[j]) & (seq[j] <= self._hi[j]), False
-                # the other branch differs by pi in pan and roll: a cheap lower bound on its cost, first in scalars
-                # from the largest steps (rounding is monotone: where these decide, the arrays would decide alike)
-                dm = np.abs(dif).max(axis=1).tolist()
-                cost_ub = (dm[0] * dm[0]) * wl[0] + (dm[1] * dm[1]) * wl[1] + (dm[2] * dm[2]) * wl[2]
-                bound_lb = max(_PI - dm[0], 0.0) ** 2 * wl[0] + max(_PI - dm[2], 0.0) ** 2 * wl[2]
-                if not (cost_ub < bound_lb or (branch == 0 and cost_ub == bound_lb)):
-                    dd = dif * dif if wcol is None else dif * dif * wcol
-                    cost_same = dd[0] + dd[1] + dd[2]
-                    e = np.maximum(_PI - np.abs(dif[0::2]), 0.0) ** 2
-                    if wcol is not None:
-                        e *= wcol[0::2]
-                    bound = e[0] + e[1]
-                    unsure = ok & ((cost_same > bound) if branch == 0 else (cost_same >= bound))
-                    if unsure.any():
-                        ok, sure = ok.copy(), False
-                        idx = np.flatnonzero(unsure)
-                        if branch == 0:
-                            ob = (r[0, s0:s1][idx] + _PI, _PI - r[1, s0:s1][idx], r[2, s0:s1][idx] + _PI)
-                        else:
-                            ob = (r[0, s0:s1][idx], r[1, s0:s1][idx], r[2, s0:s1][idx])
-                        cost_other = np.zeros(idx.shape[0])
-                        for j in range(3):
-                            ref = seq[j][idx] - dif[j][idx]
-                            c = self._copy_vec(ob[j], ref, j)
-                            cost_other += wl[j] * (c - ref) ** 2
-                        cost_other = np.where(np.isnan(cost_other), np.inf, cost_other)
-                        cs = cost_same[idx]
-                        ok[idx] = (cs <= cost_other) if branch == 0 else (cs < cost_other)
-                f = m if sure or ok.all() else int(np.argmin(ok))  # f: the first failing offset in the stretch
-                if f:
-                    for j in range(3):
-                        out[i:i + f, j] = seq[j, :f]
-                    joints = seq[:, f - 1].tolist()
-                if f == m:
-                    i, chunk = end, min(_BLOCK, chunk * 4)
-                    continue
-                joints, branch = self._path_sample(blk, i + f, joints)
-                i = i + f + 1
-                if f < 4:
-                    # dense trouble: a few samples one by one before trying a vector stretch again
-                    stop = min(be, i + 16)
-                    while i < stop:
-                        joints, branch = self._path_sample(blk, i, joints)
-                        i += 1
-                    chunk = 32
-                else:
-                    chunk = min(_BLOCK, max(32, 2 * f))
-        return out
-
-    def _path_sample(self, blk: tuple[FloatArray, FloatArray, FloatArray, FloatArray, int], i: int,
-                     ref: list[float] | None) -> _Solution:
-        """Sample i of :meth:`_solve_path` in plain floats; blk = (arr, out, branch A rows, q rows, block start)."""
-        arr, out, r, qq, bs = blk
-        pan, tilt, roll, cos_tilt, hs, hd = r[:6, i - bs].tolist()
-        res = self._solve_scalar(pan, tilt, roll, cos_tilt, hs, hd, ref)
-        if res is None:
-            validate_quat(arr, "q")  # a bad quaternion further on is reported first
-            self._raise_unreachable(qq[i - bs], i)
-        out[i] = res[0]
-        return res
 
     # -- unreachable targets ----------------------------------------------------------------
     def nearest_reachable(self, q: npt.ArrayLike) -> tuple[FloatArray, float]:

@@ -172,7 +172,7 @@ def _raise_first_nonfinite(arr: FloatArray, name: str, item_ndim: int = 1) -> No
 
 def _validate_finite(a: npt.ArrayLike, name: str) -> FloatArray:
     arr = _as_float_array(a, name)
-    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():  # a finite sum: all finite (no temporary)
+    if not math.isfinite(np.add.reduce(arr, axis=None)) and not np.isfinite(arr).all():  # finite sum: all finite
         _raise_first_nonfinite(arr, name, item_ndim=0)
     return arr
 
@@ -620,13 +620,12 @@ def slerp(q0: npt.ArrayLike, q1: npt.ArrayLike, t: npt.ArrayLike, shortest: bool
     small = theta < _SLERP_LERP_EPS
     antipodal = theta > np.pi - _SLERP_LERP_EPS  # only possible with shortest=False
     regular = ~(small | antipodal)
+    th = theta[..., None]
     if np.all(regular):
-        th = theta[..., None]
         s = np.sin(th)
         res: FloatArray = (np.sin((1.0 - tt) * th) / s) * a + (np.sin(tt * th) / s) * b
         return res
     # general path with per-element cases
-    th = theta[..., None]
     safe_th = np.where(regular[..., None], th, 1.0)
     s = np.sin(safe_th)
     out = (np.sin((1.0 - tt) * safe_th) / s) * a + (np.sin(tt * safe_th) / s) * b
@@ -678,22 +677,24 @@ def _slerp_pair(a: list[float], b: list[float], t: FloatArray | float, shortest:
         c0 = math.sin((1.0 - ts) * th) * inv_s
         c1 = math.sin(ts * th) * inv_s
         return np.array([c0 * a[0] + c1 * b[0], c0 * a[1] + c1 * b[1], c0 * a[2] + c1 * b[2], c0 * a[3] + c1 * b[3]])
-    tf = t.reshape(-1)
-    n = tf.shape[0]
-    ab = np.array([a, b])
-    out = np.empty((n, 4))
-    coef = np.empty((min(n, _BLOCK), 2))
+    tf, n = t.reshape(-1), t.size
+    ab, out = np.array([a, b]), np.empty((t.size, 4))
+    coef = np.empty((2, min(n, _BLOCK)))
     for s0 in range(0, n, _BLOCK):
         e0 = min(n, s0 + _BLOCK)
-        tb = tf[s0:e0]
-        cb = coef[: e0 - s0]
-        np.subtract(1.0, tb, out=cb[:, 0])
-        cb[:, 0] *= th
-        np.multiply(tb, th, out=cb[:, 1])
+        tb, cb = tf[s0:e0], coef[:, : e0 - s0]
+        np.subtract(1.0, tb, out=cb[0])
+        cb[1] = tb
+        cb *= th  # (1 - t) th, t th
         np.sin(cb, out=cb)
         cb *= inv_s
-        np.matmul(cb, ab, out=out[s0:e0])
+        np.matmul(cb.T, ab, out=out[s0:e0])
     # exact end points whatever the rounding of sin(th) * (1 / sin(th))
-    out[tf == 0.0] = ab[0]
-    out[tf == 1.0] = ab[1]
+    if n <= 64:  # a short t: in plain floats
+        for i, v in enumerate(tf.tolist()):
+            if v == 0.0 or v == 1.0:
+                out[i] = a if v == 0.0 else b
+    else:
+        out[tf == 0.0] = ab[0]
+        out[tf == 1.0] = ab[1]
     return out.reshape(t.shape + (4,))

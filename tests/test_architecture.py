@@ -22,6 +22,7 @@ LAYERS: list[tuple[str, list[str]]] = [
                 "gimbalctl.controltable", "gimbalctl._version", "gimbalctl.textfiles", "gimbalctl.quat"]),
     ("models", ["gimbalctl.models"]),
     ("lock policies", ["gimbalctl.lock"]),
+    ("kinematics: path solver", ["gimbalctl.ikpath"]),
     ("config, kinematics", ["gimbalctl.config", "gimbalctl.kinematics"]),
     ("planning: types", ["gimbalctl.planning.types"]),
     ("planning: paths, timing, output", ["gimbalctl.planning.paths", "gimbalctl.planning.timing",
