@@ -19,10 +19,12 @@ the same repetition, so a load change hits both) and reported as medians with th
 3. A 60 s trajectory (31 waypoints, 2 s each, 100 Hz output) planned end to end with ``plan()``: slerp,
    "smooth" with a time on every segment (the speed caps), slerp on the default gimbal's limits; each
    timed against toppra timing the plan's own joint path (one TOPP solve, default grid), interleaved.
-   Target: < 50 ms.
-4. 10 000 waypoints (random orientations as in 3): as fast as possible, and 2 s each (20 000 s, 2e6
-   output samples); wall time, then the tracemalloc peak in a second run (tracemalloc slows it).
-5. plan() output of 1e6 samples (the 60 s slerp trajectory at sample_dt = 60 us): time and peak memory.
+   Target: < 50 ms (the smooth one: aim <= 35 ms on a quiet machine).
+4. plan() output of 1e6 samples (the 60 s slerp trajectory at sample_dt = 60 us): time and peak memory,
+   what the plan holds (its timed path: plan() produces samples on demand), and streaming all samples.
+5. 10 000 waypoints (random orientations as in 3): as fast as possible, 2 s each (20 000 s, 2e6 output
+   samples) and 8.64 s each (24 h, 8.6e6 samples): wall time, then the tracemalloc peak in a second run
+   (tracemalloc slows it); what the plan holds per second of trajectory. Targets: < 10 s, < 300 MB.
 
 Every number is measured in this run; nothing is hard-coded. The load average is printed at the start and
 the end (2 cores, shared: timings scale with it).
@@ -102,6 +104,26 @@ def peak_bytes(fn):
         return tracemalloc.get_traced_memory()[1], out
     finally:
         tracemalloc.stop()
+
+
+#: bytes per output sample when the arrays are materialised: times 8, quats 32, joints, velocities,
+#: accelerations 24 each (what plan() returned for every sample before its output became lazy)
+SAMPLE_BYTES = 8 + 32 + 3 * 24
+
+
+def held(tr):
+    """Bytes a planned trajectory holds (its timed path: nodes, tangents, timing; the waypoint times)."""
+    T = tr.timed
+    return sum(a.nbytes for a in (T.s, T.q, T.m0, T.m1, T.x, T.u, T.node_times, tr.waypoint_times))
+
+
+def stream(tr):
+    """Every sample of tr in blocks (Trajectory.blocks), as playback's reachability check reads them."""
+    n, vmax = 0, np.zeros(3)
+    for b in tr.blocks(quats=True):
+        n += len(b.times)
+        vmax = np.maximum(vmax, np.abs(b.joint_velocities).max(axis=0))
+    return n, vmax
 
 
 def violations(vel, acc, vmax, amax):
@@ -265,8 +287,9 @@ def main(argv=None):
                                    TM.TimeParameterisation(tr.timed.x, tr.timed.u, np.diff(tr.timed.node_times),
                                                            tr.timed.node_times), vcfg, acfg)
         worst = max(float(iv.max()), float(ia.max()), float(rv.max()), float(ra.max()))
-        print(f"60 s plan ({what}): duration {tr.duration:.4f} s, {len(tr.times)} samples, {tr.path_nodes} "
-              f"nodes; plan() {spread(ts_p)} ms (target < 50 ms: {'MET' if med < 0.05 else 'NOT MET'}); toppra "
+        aim = f"; aim <= 35 ms: {'MET' if med <= 0.035 else 'NOT MET'}" if interp == "smooth" else ""
+        print(f"60 s plan ({what}): duration {tr.duration:.4f} s, {len(tr)} samples, {tr.path_nodes} "
+              f"nodes; plan() {spread(ts_p)} ms (target < 50 ms: {'MET' if med < 0.05 else 'NOT MET'}{aim}); toppra "
               f"TOPP alone on its joint path {spread(ts_t)} ms; ratio per pair median "
               f"{statistics.median([a / b for a, b in zip(ts_p, ts_t)]):.2f}; worst |qdot|/vmax, |qddot|/amax "
               f"(samples and every interval) {worst:.7f}; stretched {sum(s.stretched for s in tr.segments)}")
@@ -276,29 +299,40 @@ def main(argv=None):
     dt_1e6 = tr.duration / 1e6
     (ts_m,), (tr_m,) = paired([lambda: run_plan(wps, kin_free, "slerp", dt_1e6)], max(1, args.repeat // 3))
     pk, _ = peak_bytes(lambda: run_plan(wps, kin_free, "slerp", dt_1e6))
-    res = sum(a.nbytes for a in (tr_m.times, tr_m.quats, tr_m.joints, tr_m.joint_velocities,
-                                 tr_m.joint_accelerations))
-    print(f"plan() output of {len(tr_m.times)} samples (60 s slerp at {dt_1e6 * 1e6:.0f} us): "
-          f"{spread(ts_m, 1.0)} s, tracemalloc peak {pk / 1e6:.0f} MB (result itself {res / 1e6:.0f} MB)")
+    t0 = time.perf_counter()
+    pk_s, (nsamp, vmax_s) = peak_bytes(lambda: stream(tr_m))
+    t_stream = (time.perf_counter() - t0) / 2
+    assert nsamp == len(tr_m) and not tr_m.materialised
+    print(f"plan() output of {len(tr_m)} samples (60 s slerp at {dt_1e6 * 1e6:.0f} us): {spread(ts_m, 1.0)} s, "
+          f"tracemalloc peak {pk / 1e6:.0f} MB; the plan holds {held(tr_m) / 1e6:.2f} MB (its samples, if "
+          f"materialised: {len(tr_m) * SAMPLE_BYTES / 1e6:.0f} MB); streaming all samples in blocks (what "
+          f"playback's check and a report do) {t_stream:.2f} s, peak {pk_s / 1e6:.0f} MB")
 
     # ---------------------------------------------------------------- 10 000 waypoints
     if not args.no_big:
-        for dur, what in ((None, "as fast as possible"), (2.0, "2 s each")):
+        for dur, what in ((None, "as fast as possible"), (2.0, "2 s each"), (8.64, "8.64 s each = 24 h")):
             w = waypoints(10000, duration=dur, seed=61)
             t0 = time.perf_counter()
             trb = run_plan(w, kin_free, "slerp")
             t_big = time.perf_counter() - t0
             del trb
-            pk, trb = peak_bytes(lambda: run_plan(w, kin_free, "slerp")) if not args.quick else (float("nan"), None)
-            trb = trb if trb is not None else run_plan(w, kin_free, "slerp")
+            big24 = dur == 8.64
+            if args.quick or big24:               # the 24 h case: one traced run (the figure of issue 10)
+                tracemalloc.start()
+                trb = run_plan(w, kin_free, "slerp")
+                pk = tracemalloc.get_traced_memory()[1]
+                tracemalloc.stop()
+            else:
+                pk, trb = peak_bytes(lambda: run_plan(w, kin_free, "slerp"))
             rv, ra = trb.limit_ratios()
-            res = sum(a.nbytes for a in (trb.times, trb.quats, trb.joints, trb.joint_velocities,
-                                         trb.joint_accelerations))
-            print(f"10 000 waypoints, slerp, {what}: plan() {t_big:.2f} s (target < 10 s: "
-                  f"{'MET' if t_big < 10 else 'NOT MET'}), tracemalloc peak {pk / 1e6:.0f} MB (target < 300 MB: "
-                  f"{'MET' if pk < 300e6 else 'NOT MET'}; the result itself {res / 1e6:.0f} MB), duration "
-                  f"{trb.duration:.1f} s, {len(trb.times)} samples, {trb.path_nodes} nodes, peak |qdot|/vmax "
-                  f"{rv.max():.6f}, |qddot|/amax {ra.max():.6f}")
+            target = "" if big24 else (f" (target < 10 s: {'MET' if t_big < 10 else 'NOT MET'})")
+            mem = f"tracemalloc peak {pk / 1e6:.0f} MB" + ("" if big24 else
+                                                           f" (target < 300 MB: {'MET' if pk < 300e6 else 'NOT MET'})")
+            print(f"10 000 waypoints, slerp, {what}: plan() {t_big:.2f} s{target}, {mem}; the plan holds "
+                  f"{held(trb) / 1e6:.0f} MB = {held(trb) / trb.duration:.0f} B per second of trajectory (its "
+                  f"samples, if materialised: {len(trb) * SAMPLE_BYTES / 1e6:.0f} MB); duration {trb.duration:.1f} "
+                  f"s, {len(trb)} samples, {trb.path_nodes} nodes, peak |qdot|/vmax {rv.max():.6f}, |qddot|/amax "
+                  f"{ra.max():.6f}; sample arrays held: {trb.materialised}")
             del trb
     print(f"load average at the start {load0}, at the end {os.getloadavg()} (2 cores; timings scale with it)")
     return 0

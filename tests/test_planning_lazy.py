@@ -165,3 +165,32 @@ def test_playback_checks_every_sample_in_blocks_and_names_the_sample(virtual_con
     assert str(lazy_err.value) == str(full_err.value)
     i = int(str(full_err.value).split("sample ")[1].split()[0])
     assert i > 65536
+
+
+sorted_times = st.lists(st.integers(0, 12), min_size=0, max_size=25).map(lambda v: np.sort(np.array(v, float)) * 0.5)
+
+
+@settings(max_examples=300, deadline=None)
+@given(tg=sorted_times.filter(len), tn=sorted_times, data=st.data())
+def test_first_time_near_min_without_merging_is_the_merged_one(tg, tn, data):
+    """The lock report's first pass at the minimum margin, from the grid and the path nodes kept apart
+    (no arrays of the grid's size merged), equals lock.first_time_near_min of the merged samples: ties in
+    time and in margin, runs across both sets."""
+    from gimbalctl.planning.output import SortedTimes, first_time_near_min
+
+    margin = st.sampled_from([0.0, 3e-6, 1e-5, 2e-5, 0.5, 1.0])
+    mg = np.array(data.draw(st.lists(margin, min_size=len(tg), max_size=len(tg))), float)
+    mn = np.array(data.draw(st.lists(margin, min_size=len(tn), max_size=len(tn))), float)
+    want = _lock.first_time_near_min(np.concatenate([tg, tn]), np.concatenate([mg, mn]))
+    assert first_time_near_min(SortedTimes(tg), mg, tn, mn) == want
+
+
+def test_grid_search_is_searchsorted():
+    from gimbalctl.planning.output import SampleGrid
+
+    tr = plan([Waypoint([1, 0, 0, 0]), Waypoint([0.0, 0.0, 0.0, 1.0], duration=1.3)], KIN, V, A)
+    g = SampleGrid(tr.timed, 1301, KIN)
+    ref = g.times()
+    for t in np.concatenate([ref[:20], ref[-20:], ref[:20] + 1e-12, [-1.0, 5.0]]):
+        for side in ("left", "right"):
+            assert g.search(float(t), side) == int(np.searchsorted(ref, t, side=side))

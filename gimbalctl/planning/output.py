@@ -18,7 +18,8 @@ from gimbalctl import lock as _lock
 from gimbalctl.kinematics import GimbalKinematics
 from gimbalctl.planning.types import FloatArray, SampleBlock, TimedPath
 
-__all__ = ["SampleGrid", "SampleBlock", "BLOCK", "grid_size", "verify", "grid_lock_report"]
+__all__ = ["SampleGrid", "SampleBlock", "BLOCK", "grid_size", "verify", "grid_lock_report", "first_time_near_min",
+           "SortedTimes"]
 
 #: samples per block (a multiple of TimedPath.evaluate's own block: the same evaluation as one full call)
 BLOCK = 65536
@@ -61,6 +62,13 @@ class SampleGrid:
         lo = max(0, i0 - 2)
         w = self.times(lo, i0 + 3)
         return lo + int(np.searchsorted(w, t, side="right")) - 1
+
+    def search(self, t: float, side: str) -> int:
+        """searchsorted(times, t, side) without the full array."""
+        i = self.index(t) + 1                                # side "right"
+        if side == "left" and i > 0 and self.times(i - 1, i)[0] == t:
+            i -= 1
+        return i
 
     def block(self, c0: int, c1: int, quats: bool = True) -> SampleBlock:
         """Samples [c0, c1) (any range; see :class:`SampleBlock`)."""
@@ -122,10 +130,14 @@ def grid_lock_report(grid: SampleGrid, m: FloatArray, threshold_rad: float,
     inside = m < threshold_rad
     windows = []
     t_of = grid.times
-    if inside.any():
-        edges = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
-        starts = np.flatnonzero(edges == 1)
-        ends = np.flatnonzero(edges == -1) - 1
+    if inside.any():                          # the runs of inside (as lock.analyse finds them, no int copies)
+        change = np.flatnonzero(inside[1:] != inside[:-1]) + 1
+        starts = change[inside[change]]
+        ends = change[~inside[change]] - 1
+        if inside[0]:
+            starts = np.concatenate([[0], starts])
+        if inside[-1]:
+            ends = np.concatenate([ends, [len(inside) - 1]])
         for a, b in zip(starts.tolist(), ends.tolist()):
             lo_i, hi_i = max(a - 1, 0), min(b + 2, len(m))
             t = t_of(lo_i, hi_i)
@@ -138,11 +150,64 @@ def grid_lock_report(grid: SampleGrid, m: FloatArray, threshold_rad: float,
             v = np.abs(grid.block(lo_i, hi_i, quats=False).joint_velocities)
             windows.append(_lock.LockWindow(float(ta), float(tb), float(m[a:b + 1].min()), v.max(axis=0)))
     win = tuple(windows)
-    if dense is None:
-        lo, t_lo = _lock.first_time_near_min(grid.times(), m)
-    else:
-        node_t, node_m = dense
-        lo, t_lo = _lock.first_time_near_min(np.concatenate([grid.times(), node_t]), np.concatenate([m, node_m]))
-        if dense_windows and len(dense_windows) >= len(win):
-            win = dense_windows
+    node_t, node_m = dense if dense is not None else (np.zeros(0), np.zeros(0))
+    lo, t_lo = first_time_near_min(grid, m, node_t, node_m)
+    if dense is not None and dense_windows and len(dense_windows) >= len(win):
+        win = dense_windows
     return _lock.LockReport(min_margin_rad=lo, min_margin_time_s=t_lo, windows=win, threshold_rad=threshold_rad)
+
+
+class SortedTimes:
+    """Sorted times (an array) as :func:`first_time_near_min` reads them (a SampleGrid reads the same way)."""
+
+    def __init__(self, t: FloatArray) -> None:
+        self.t = t
+        self.count = len(t)
+
+    def times(self, c0: int, c1: int) -> FloatArray:
+        return self.t[c0:c1]
+
+    def search(self, t: float, side: str) -> int:
+        return int(np.searchsorted(self.t, t, side=side))  # type: ignore[call-overload]
+
+
+def first_time_near_min(grid: Any, mg: FloatArray, tn: FloatArray, mn: FloatArray,
+                        tol: float = _lock.MIN_MARGIN_TOL_RAD) -> tuple[float, float]:
+    """``lock.first_time_near_min`` of the grid's samples (times ``grid.times``, margins mg) and the nodes
+    (sorted times tn, margins mn) together, without merging them: the same result (the merged order puts a
+    grid sample before a node at the same time, as the stable sort of [grid, nodes] does)."""
+    thr_lo = min(float(mg.min()) if len(mg) else math.inf, float(mn.min()) if len(mn) else math.inf)
+    thr = thr_lo + tol
+    M, N = len(mg), len(mn)
+
+    def t_g(i: int) -> float:
+        return float(grid.times(i, i + 1)[0])
+
+    def first(mask_src: FloatArray, start: int, near: bool) -> int:   # first index >= start (not) near
+        sel = np.flatnonzero((mask_src[start:] <= thr) == near)
+        return start + int(sel[0]) if len(sel) else len(mask_src)
+
+    ga, na = first(mg, 0, True), first(mn, 0, True)
+    if na == N or (ga < M and t_g(ga) <= float(tn[na])):             # the run starts at grid sample ga
+        gi0, ni0 = ga, grid_search_left(tn, t_g(ga))
+    else:                                                              # ... at node na
+        gi0, ni0 = grid.search(float(tn[na]), "right"), na
+    gb, nb = first(mg, gi0, False), first(mn, ni0, False)              # the first samples after it not near
+    if gb < M and (nb == N or t_g(gb) <= float(tn[nb])):
+        gend, nend = gb, grid_search_left(tn, t_g(gb))
+    elif nb < N:
+        gend, nend = grid.search(float(tn[nb]), "right"), nb
+    else:
+        gend, nend = M, N
+    low = min(float(mg[gi0:gend].min()) if gend > gi0 else math.inf,
+              float(mn[ni0:nend].min()) if nend > ni0 else math.inf)
+    ig = gi0 + int(np.argmax(mg[gi0:gend] == low)) if gend > gi0 and mg[gi0:gend].min() == low else -1
+    jn = ni0 + int(np.argmax(mn[ni0:nend] == low)) if nend > ni0 and mn[ni0:nend].min() == low else -1
+    if ig >= 0 and (jn < 0 or t_g(ig) <= float(tn[jn])):
+        return thr_lo, t_g(ig)
+    return thr_lo, float(tn[jn])
+
+
+def grid_search_left(t: FloatArray, value: float) -> int:
+    """searchsorted(t, value, side="left") of sorted node times."""
+    return int(np.searchsorted(t, value, side="left"))

@@ -173,6 +173,7 @@ def plan(waypoints: Sequence[Waypoint], kinematics: GimbalKinematics, max_veloci
         if n > 1:                                # and between the samples: sample() is exact at any time
             iv, ia = timing.interval_peaks(s, joints, m0, m1, tp, V, A)
             rv, ra = np.maximum(rv, iv.max(axis=0)), np.maximum(ra, ia.max(axis=0))
+            del iv, ia
         worst = max(float(rv.max()), float(ra.max()))
         if worst <= 1.0 + LIMIT_RTOL:
             break
