@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     print("\n== batch-size table: slerp + inverse of N samples, median time per call, ratio = scipy / ours "
           "(median of the rounds, min-max) ==")
     print(f"{'N':>8s} {'ours':>12s} {'scipy':>12s} {'prebuilt':>12s}   {'ratio':>18s}   {'ratio prebuilt':>18s}")
-    worst = (float("inf"), 0)
+    worst = [(float("inf"), 0), (float("inf"), 0)]  # (lowest median ratio, N): as used, prebuilt
     for s in sizes:
         tt = np.linspace(0.0, 1.0, s)
         rounds = 7 if s < 300_000 else 3
@@ -177,11 +177,18 @@ def main(argv=None) -> int:
             rounds = 3
         ro, rs, rp = interleaved(list(pair(tt)), rounds, budget_s=0.01)
         r1, r2 = ratios(rs, ro), ratios(rp, ro)
-        worst = min(worst, (min(med(r1), med(r2)), s))
+        worst = [min(worst[0], (med(r1), s)), min(worst[1], (med(r2), s))]
         print(f"{s:8d} {fmt_t(med([x[0] for x in ro]))} {fmt_t(med([x[0] for x in rs]))} "
               f"{fmt_t(med([x[0] for x in rp]))}   {med(r1):6.2f}x ({min(r1):5.2f}-{max(r1):5.2f})   "
               f"{med(r2):6.2f}x ({min(r2):5.2f}-{max(r2):5.2f})")
-    print(f"lowest median ratio: {worst[0]:.2f}x at N = {worst[1]} (target: never below 1x)")
+    for name, (w, at) in zip(("as used (interpolator built per call)", "prebuilt interpolator"), worst):
+        print(f"lowest median ratio, {name}: {w:.2f}x at N = {at}; target never below 1x: "
+              f"{'MET' if w >= 1.0 else 'NOT MET'}")
+    print(f"\nsummary: 1e5 ratio median {ratio:.2f}x (min {min(rr):.2f}x), target >= {TARGET_RATIO:.0f}x: "
+          f"{'MET' if ratio >= TARGET_RATIO else 'NOT MET'}; scalar slerp {ts[0] * 1e6:.2f} us, scalar IK "
+          f"{ts[2] * 1e6:.2f} us, target <= {TARGET_SCALAR_US:.0f} us: "
+          f"{'MET' if max(ts[0], ts[2]) * 1e6 <= TARGET_SCALAR_US else 'NOT MET'}; never below 1x: "
+          f"{'MET' if min(worst)[0] >= 1.0 else 'NOT MET'} (lowest {min(worst)[0]:.2f}x at N = {min(worst)[1]})")
     print(f"\nload average at end: {loadavg()}")
     if not ok:
         print("FAIL: answers disagree", file=sys.stderr)

@@ -39,14 +39,15 @@ def branch_a_block(qq: FloatArray, r: FloatArray, full: bool = True) -> None:
     up, pan - roll = 2 hd; down, pan + roll = 2 hs), 6 s1 + s2 = 2 |q|^2, 7 s1, 8 n1 = sqrt(s1), 9 s2, 10 n2.
     Rows 3 and 6 only when ``full``."""
     w = qq[:, 0]
-    # canonical sign (w > 0, ties by x, y, z): q and -q then give bit-identical joints
-    sgn = np.copysign(1.0, w)
-    if np.count_nonzero(w) != w.shape[0]:
-        sgn = np.where(w == 0, _tie_sign(qq[:, 1], qq[:, 2], qq[:, 3]), sgn)
     abcd = r[7:11]
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         np.matmul(_ABCD, qq.T, out=abcd)  # exact: each row is one sum or difference of two components
-        abcd *= sgn
+        if not np.minimum.reduce(w) > 0:
+            # canonical sign (w > 0, ties by x, y, z): q and -q then give bit-identical joints
+            sgn = np.copysign(1.0, w)
+            if np.count_nonzero(w) != w.shape[0]:
+                sgn = np.where(w == 0, _tie_sign(qq[:, 1], qq[:, 2], qq[:, 3]), sgn)
+            abcd *= sgn
         np.arctan2(abcd[1::2], abcd[0::2], out=r[4:6])  # hs = atan2(b, a), hd = atan2(d, c)
         abcd *= abcd
         abcd[0::2] += abcd[1::2]  # s1 = a^2 + b^2 (row 7), s2 = c^2 + d^2 (row 9)
@@ -137,8 +138,9 @@ def solve_path(kin: GimbalKinematics, arr: FloatArray, q: FloatArray, ref0: list
             sure = (cost_ub < bound_lb or (branch == 0 and cost_ub == bound_lb)) and (
                 regular is None or bool(regular[s0:s1_].all()))
             dst = out[i:end].T  # the hypothesis, into the result (the samples after a failure are solved again)
-            for j in range(3):
-                for a, b, k in runs.get(j, ((0, m, k0[j]),)):
+            np.add(sq, np.array([[c0], [c1], [c2]]), out=dst)
+            for j, run in runs.items():
+                for a, b, k in run[1:]:  # after a wrap
                     np.add(sq[j, a:b], _TWO_PI * k, out=dst[j, a:b])
             if sure and limited and m > 1:
                 sure = _within(dst, steps, wrap, (f0 + c0, f1 + c1, f2 + c2),
