@@ -27,7 +27,7 @@ _Runs = list[tuple[int, int, int]]  # (start, stop, turns k) of a row: the value
 _TWO_PI = 2.0 * math.pi
 _PI = math.pi
 BLOCK = 8192  # samples per vectorised block (keeps the workspace in cache)
-SMALL = 20  # paths up to this long are solved sample by sample (measured: ~2 us a sample against ~35-50 us)
+SMALL = 26  # paths up to this long go sample by sample (~1.5 us a sample; the vector path ~35-50 us a block)
 _LOCAL = threading.local()  # per-thread workspace: branch A of one block (11 rows), branch B, steps (3 each)
 _ABCD = np.array([[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 1.0], [1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0]])
 _SIGN_B = np.array([[1.0], [-1.0], [1.0]])  # branch B = (pan + pi, pi - tilt, roll + pi) = _SIGN_B * A + pi
@@ -275,10 +275,33 @@ def _sample(kin: GimbalKinematics, blk: tuple[FloatArray, FloatArray, FloatArray
 
 
 def _short(kin: GimbalKinematics, arr: FloatArray, q: FloatArray, ref: list[float] | None) -> FloatArray:
-    """:func:`solve_path` of a short path, sample by sample in plain floats."""
+    """:func:`solve_path` of a short path, sample by sample in plain floats. The common sample (w > 0, regular,
+    branch A within the limits and nearer than branch B can be) inline, with the arithmetic of
+    ``_branch_a_scalar`` and ``_solve_scalar`` (the same answers, bit for bit); any other by those two."""
     rows = []
-    branch_a, solve = kin._branch_a_scalar, kin._solve_scalar
+    branch_a, solve, tol, tp, sqrt, atan2 = kin._branch_a_scalar, kin._solve_scalar, kin.pole_tol, _TWO_PI, \
+        math.sqrt, math.atan2
+    (lo0, lo1, lo2), (hi0, hi1, hi2), (w0, w1, w2) = kin._lo, kin._hi, kin._w
     for i, v in enumerate(q.tolist()):
+        w, x, y, z = v
+        if w > 0 and ref is not None:
+            a, b, c, d = w - y, x + z, y + w, z - x
+            s1, s2 = a * a + b * b, c * c + d * d
+            tot = s1 + s2
+            n1, n2 = sqrt(s1), sqrt(s2)
+            if 0 < tot < math.inf and 2.0 * n1 * n2 / tot >= tol:
+                tilt = 2.0 * atan2(n2, n1) - 0.5 * _PI
+                hs, hd = atan2(b, a), atan2(d, c)
+                pan, roll = hs + hd, hs - hd
+                r0, r1, r2 = ref
+                a0, a1 = pan + tp * round((r0 - pan) / tp), tilt + tp * round((r1 - tilt) / tp)
+                a2 = roll + tp * round((r2 - roll) / tp)
+                e0, e2 = abs(a0 - r0), abs(a2 - r2)
+                if (lo0 <= a0 <= hi0 and lo1 <= a1 <= hi1 and lo2 <= a2 <= hi2 and e0 < _PI and e2 < _PI
+                        and w0 * (a0 - r0) ** 2 + w1 * (a1 - r1) ** 2 + w2 * (a2 - r2) ** 2 + 1e-9
+                        < w0 * (_PI - e0) ** 2 + w2 * (_PI - e2) ** 2):
+                    rows.append(ref := [a0, a1, a2])
+                    continue
         pan, tilt, roll, cos_tilt, hs, hd, tot = branch_a(*v)
         if tot > 0 and tot < math.inf:
             res = solve(pan, tilt, roll, cos_tilt, hs, hd, ref)
