@@ -177,11 +177,10 @@ def _unwrap(sq: FloatArray, steps: FloatArray, k0: list[int], runs: dict[int, _R
     turns that follow the value before, as the sequential solve does (k exact); their steps there are set to 0.
     Returns the largest pan and roll steps after the unwrap, the turns at the end, and the sums of the pan and
     roll steps at the wraps after the unwrap."""
-    at: dict[int, list[int]] = {}
-    for j, d, t in zip((0, 2), (d0, d2), np.argmax(steps[0::2], axis=1).tolist()):
-        if d > _PI:
-            at[j] = [t]
-            steps[j, t] = 0.0
+    tt = np.argmax(steps[0::2], axis=1).tolist()
+    at = {j: [t] for j, d, t in ((0, d0, tt[0]), (2, d2, tt[1])) if d > _PI}
+    for j, (t,) in at.items():
+        steps[j, t] = 0.0
     rest = np.maximum.reduce(steps[0::2], axis=1).tolist()
     if rest[0] > _PI or rest[1] > _PI:  # more than one wrap in a row
         rj, cols = (steps[0::2] > _PI).nonzero()
@@ -189,20 +188,19 @@ def _unwrap(sq: FloatArray, steps: FloatArray, k0: list[int], runs: dict[int, _R
             at.setdefault(j, []).append(t)
             steps[j, t] = 0.0
         rest = np.maximum.reduce(steps[0::2], axis=1).tolist()
-    kl, big, total = list(k0), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+    kl, big, total, m = list(k0), [rest[0], 0.0, rest[1]], [0.0, 0.0, 0.0], sq.shape[1]
     for j, ts in at.items():
         a, k, run = 0, k0[j], []
-        for t in sorted(ts):
+        for t in (sorted(ts) if len(ts) > 1 else ts):
             v0, v1 = sq[j, t:t + 2].tolist()
             k1 = k + round((v0 - v1) * (1.0 / _TWO_PI))
             step = abs((v1 + _TWO_PI * k1) - (v0 + _TWO_PI * k))  # the step, unwrapped
             big[j], total[j] = max(big[j], step), total[j] + step
             run.append((a, t + 1, k))
             a, k = t + 1, k1
-        run.append((a, sq.shape[1], k))
+        run.append((a, m, k))
         runs[j], kl[j] = run, k
-    d0, d2 = (max(big[0], rest[0]) if 0 in at else d0), (max(big[2], rest[1]) if 2 in at else d2)
-    return d0, d2, kl, (total[0], total[2])
+    return (big[0] if 0 in at else d0), (big[2] if 2 in at else d2), kl, (total[0], total[2])
 
 
 def _within(seq: FloatArray, steps: FloatArray, wrap: tuple[float, float], first: tuple[float, float, float],
