@@ -1,8 +1,10 @@
 """Planning: waypoints (orientations or exact joints) -> a time-optimal, limit-respecting joint trajectory.
 
-``types`` (Waypoint, Trajectory, PlanReport, limits), ``paths`` (slerp, squad), ``jointpath`` (IK along the
-path, branches, turns, bridges, detours), ``timing`` (the time-optimal core), ``planner`` (``plan``,
-``plan_move``, ``plan_joint_move``). Quaternions scalar-first (w, x, y, z); joints [pan, tilt, roll] rad.
+``types`` (Waypoint, Trajectory, PlanReport, limits), ``paths`` (slerp, squad), ``refine`` and ``jointpath``
+(IK along the path, refinement, branches, turns, bridges, detours), ``timing`` and ``smooth`` (the
+time-optimal core, requested times), ``output`` (the output grid, produced on demand), ``planner``
+(``plan``, ``plan_move``, ``plan_joint_move``). Quaternions scalar-first (w, x, y, z); joints [pan, tilt,
+roll] rad.
 """
 
 from gimbalctl.planning.planner import DEFAULT_SAMPLE_DT, plan, plan_joint_move, plan_move
