@@ -404,7 +404,7 @@ class GimbalKinematics:
             if res is None:
                 self._raise_unreachable(arr, None)
             return np.array(res[0])
-        if arr.ndim == 0 or arr.shape[-1] != 4 or not math.isfinite(float(arr.sum())):
+        if arr.ndim == 0 or arr.shape[-1] != 4 or not math.isfinite(np.add.reduce(arr, axis=None)):
             validate_quat(arr, "q")  # raises with the standard message (a finite sum: no NaN / inf)
         flat = arr.reshape(-1, 4)
         return solve_path(self, arr, flat, ref0).reshape(arr.shape[:-1] + (3,))
