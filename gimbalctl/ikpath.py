@@ -27,7 +27,7 @@ _Runs = list[tuple[int, int, int]]  # (start, stop, turns k) of a row: the value
 _TWO_PI = 2.0 * math.pi
 _PI = math.pi
 BLOCK = 8192  # samples per vectorised block (keeps the workspace in cache)
-SMALL = 26  # paths up to this long go sample by sample (~1.5 us a sample; the vector path ~35-50 us a block)
+SMALL = 32  # paths up to this long go sample by sample: ~1.5 us a sample against the vector path's 35-50 us
 _LOCAL = threading.local()  # per-thread workspace: branch A of one block (11 rows), branch B, steps (3 each)
 _ABCD = np.array([[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 1.0], [1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0]])
 _SIGN_B = np.array([[1.0], [-1.0], [1.0]])  # branch B = (pan + pi, pi - tilt, roll + pi) = _SIGN_B * A + pi
