@@ -621,3 +621,43 @@ def test_a_missing_or_directory_file_is_a_file_error_exit_3(argv, needle, capsys
 def test_names_and_files_typed_on_the_command_line(argv, code, needle, capsys):
     assert cli.main(["--port", VPORT, *argv]) == code
     assert needle in capsys.readouterr().err
+
+
+def test_findings_of_one_kind_are_cut_to_a_few_with_the_count_left_out():
+    from gimbalctl.cli.common import FINDINGS_PER_KIND, by_kind
+
+    texts = [f"waypoint {i}: euler_deg pan {i * 1.5:g} is an orientation, reached as pan {i + 360:.1f} deg"
+             for i in range(12)] + ["gimbal lock: planned path comes within 0.5 deg", "segment 'a' bridged"]
+    shown, left = by_kind(texts)
+    assert shown == texts[:FINDINGS_PER_KIND] + texts[-2:]
+    assert left == [(12 - FINDINGS_PER_KIND, texts[FINDINGS_PER_KIND])]
+    assert by_kind(texts, all_rows=True) == (texts, [])
+    assert by_kind(["segment 'a' bridged", "segment 'b' bridged"], limit=1)[1] == [(1, "segment 'b' bridged")]
+
+
+def test_a_long_file_prints_a_few_notes_of_a_kind_and_plan_all_prints_every_one(tmp_path, capsys):
+    """60 euler_deg waypoints whose pans are reached a turn away: 58 notes of one kind, not 58 lines."""
+    from gimbalctl.cli.common import FINDINGS_PER_KIND
+
+    path = tmp_path / "long.toml"
+    lines = ['[trajectory]', 'name = "long"']
+    for i in range(60):
+        pan = (i * 100 + 180) % 360 - 180                   # 100 deg a waypoint: reached as a growing pan
+        lines += ["[[waypoint]]", f"euler_deg = [{pan}, 0, 0]"] + (["duration = 1.0"] if i else [])
+    path.write_text("\n".join(lines) + "\n")
+    assert cli.main(["plan", str(path)]) == 0
+    out = capsys.readouterr().out
+    notes = [ln for ln in out.splitlines()
+             if ln.startswith("note ") and "is an orientation" in ln and "more like" not in ln]
+    more = [ln for ln in out.splitlines() if "more like 'waypoint" in ln]
+    assert len(notes) == FINDINGS_PER_KIND and len(more) == 1, out
+    n_all = int(more[0].split("and ")[1].split()[0]) + FINDINGS_PER_KIND
+    assert cli.main(["plan", str(path), "--all"]) == 0
+    out_all = capsys.readouterr().out
+    assert sum("is an orientation" in ln for ln in out_all.splitlines()) == n_all > 20
+    assert "more like" not in out_all
+    # play prints the same few before anything moves, and names plan --all for the rest
+    assert cli.main(["--port", "sim://?clock=virtual", "play", str(path), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert sum("is an orientation" in ln for ln in err.splitlines()) == FINDINGS_PER_KIND + 1
+    assert "gimbalctl plan FILE --all" in err

@@ -12,7 +12,7 @@ import json
 import math
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -185,31 +185,67 @@ def norm_text(text: str) -> str:
     return " ".join(str(text).split())
 
 
-def show_warnings(report: Any) -> set[str]:
+#: at most this many findings of one kind are printed (a long file can have thousands); --json lists all
+FINDINGS_PER_KIND = 5
+_KIND = re.compile(r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?|'[^']*'|\"[^\"]*\"")
+
+
+def by_kind(texts: Sequence[str], *, all_rows: bool = False,
+            limit: int = FINDINGS_PER_KIND) -> tuple[list[str], list[tuple[int, str]]]:
+    """``(shown, left_out)``: ``texts`` in order with at most ``limit`` of each kind (the same text but for
+    its numbers and quoted names), and per kind cut short, ``(how many left out, the first of them)``."""
+    if all_rows:
+        return list(texts), []
+    seen: dict[str, int] = {}
+    shown: list[str] = []
+    first_left: dict[str, str] = {}
+    for text in texts:
+        key = _KIND.sub("#", text)
+        seen[key] = seen.get(key, 0) + 1
+        if seen[key] <= limit:
+            shown.append(text)
+        else:
+            first_left.setdefault(key, text)
+    return shown, [(seen[k] - limit, t) for k, t in first_left.items()]
+
+
+def _left_out_line(what: str, n: int, example: str, hint: str) -> str:
+    words = norm_text(example).split()
+    like = " ".join(words[:8]) + (" ..." if len(words) > 8 else "")
+    return f"{what}: ... and {n} more like '{like}' ({hint})"
+
+
+def show_warnings(report: Any, *, all_rows: bool = False, hint: str = "--json lists them all") -> set[str]:
     """Each warning of a plan report (gimbal lock, large bridges) as one ``warning:`` message on stderr
-    (wrapped on a terminal); returns their texts."""
-    shown = set()
-    for _category, text in report.warnings():
+    (wrapped on a terminal), at most FINDINGS_PER_KIND of a kind unless ``all_rows``; returns all their
+    texts."""
+    texts = [text for _category, text in report.warnings()]
+    shown, left = by_kind(texts, all_rows=all_rows)
+    for text in shown:
         err(f"warning: {norm_text(text)}")
-        shown.add(text)
-    return shown
+    for n, example in left:
+        err(_left_out_line("warning", n, example, hint))
+    return set(texts)
 
 
-def show_findings(report: Any, *, notes: bool = True) -> None:
+def show_findings(report: Any, *, notes: bool = True, hint: str = "--json lists them all") -> None:
     """The planner's findings on stderr, before anything moves: each warning of the report (gimbal lock,
     large bridges) as one ``warning:`` message, what "avoid" changed, and the other notes as ``note:``
-    messages (each wrapped on a terminal, see :func:`err`)."""
+    messages (each wrapped on a terminal, see :func:`err`; at most FINDINGS_PER_KIND of a kind, then how
+    many more)."""
     if report is None:
         return
-    warned = show_warnings(report)
+    warned = show_warnings(report, hint=hint)
     lk = report.lock
     if lk is not None and lk.avoided:
         err(f"on_lock = avoid: detour planned around gimbal lock, largest deviation from the requested path "
             f"{fmt_deg(lk.max_deviation_rad)} deg")
     if notes:
-        for note in report.notes:
-            if note not in warned:
-                err(f"note: {norm_text(note)}")
+        shown, left = by_kind([note for note in report.notes if note not in warned])
+        for note in shown:
+            err(f"note: {norm_text(note)}")
+        for n, example in left:
+            err(_left_out_line("note", n, example, hint))
 
 
 def result_dict(result: Any) -> dict[str, Any]:
@@ -491,11 +527,15 @@ def trajectory_file(args: argparse.Namespace) -> str:
         raise UsageError(f"--example: {exc}") from None
 
 
-def show_pan_notes(spec: Any, traj: Any) -> list[str]:
-    """The notes of ``spec.pan_notes(traj)`` (euler_deg pans reached more than 180 deg away) on stderr."""
+def show_pan_notes(spec: Any, traj: Any, *, hint: str = "--json lists them all") -> list[str]:
+    """The notes of ``spec.pan_notes(traj)`` (euler_deg pans reached more than 180 deg away) on stderr, at
+    most FINDINGS_PER_KIND of a kind."""
     notes = list(spec.pan_notes(traj)) if hasattr(spec, "pan_notes") else []
-    for note in notes:
+    shown, left = by_kind(notes)
+    for note in shown:
         err(f"note: {norm_text(note)}")
+    for n, example in left:
+        err(_left_out_line("note", n, example, hint))
     return notes
 
 

@@ -17,6 +17,7 @@ from gimbalctl.cli.common import (
     add_common,
     add_on_lock,
     add_trajectory_source,
+    by_kind,
     err,
     json_out,
     load_config,
@@ -120,8 +121,13 @@ def print_plan_report(rep: dict[str, Any], *, all_rows: bool = False) -> None:
     if rep.get("lock_unavoidable_waypoints"):
         out(f"{INDENT}waypoints inside the threshold (not avoidable): "
             + ", ".join(rep["lock_unavoidable_waypoints"]), fit=True)
-    for note in rep.get("notes", []):
+    shown, left = by_kind(rep.get("notes", []), all_rows=all_rows)
+    for note in shown:
         out(f"note         {norm_text(note)}", fit=True, indent=INDENT)
+    for n, example in left:
+        words = norm_text(example).split()
+        out(f"note         ... and {n} more like '{' '.join(words[:8])} ...' (--all lists them)", fit=True,
+            indent=INDENT)
 
 
 def plan_figure(traj: Any, config: Any, source: str = "") -> Any:
@@ -200,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
     path = trajectory_file(args)
     spec = load_trajectory(path)
     traj = plan_spec(spec, config)
-    show_warnings(traj.report)
+    show_warnings(traj.report, all_rows=args.all_rows, hint="--all or --json lists them all")
     rep = plan_report(traj, spec, config, path)
     if args.plot is not None:
         plot_plan(traj, config, args.plot, source=path)

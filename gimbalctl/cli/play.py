@@ -37,6 +37,8 @@ from gimbalctl.cli.common import (
 from gimbalctl.view.options import add_view_options
 
 ORDER = 50
+#: where a play points for the findings it printed only the first of
+PLAN_ALL = "`gimbalctl plan FILE --all` lists them all"
 
 
 def register(subs: Any) -> None:
@@ -79,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
         start = np.asarray(g.planning_joints(), dtype=float)   # a servo a tick past a limit is on it
         traj = plan_spec(spec, config, start_joints=start)
         if not want_json(args):
-            show_findings(traj.report)
-            show_pan_notes(spec, traj)
+            show_findings(traj.report, hint=PLAN_ALL)
+            show_pan_notes(spec, traj, hint=PLAN_ALL)
         tty = sys.stderr.isatty()
         show = args.progress if args.progress is not None else tty
         progress = Progress(traj, g.kinematics, bool(show), tty=tty)
