@@ -130,6 +130,39 @@ def print_plan_report(rep: dict[str, Any], *, all_rows: bool = False) -> None:
             indent=INDENT)
 
 
+#: a plot draws at most about this many points per line; longer plans are drawn as their envelope
+PLOT_POINTS = 20000
+
+
+def plot_series(traj: Any, kin: Any, max_points: int = PLOT_POINTS) -> tuple[Any, Any, Any, Any]:
+    """``(t, joints_deg, rates_deg_s, lock_margin_deg)`` to draw, read from the plan's sample blocks (a
+    long plan's samples are never all held): every sample when there are at most ``max_points``, else the
+    lowest and the highest value of each bucket of k samples (k a power of two), so peaks stay drawn."""
+    import numpy as np
+
+    n = len(traj)
+    k = 1
+    while n > k * max_points // 2 and k < 65536:
+        k *= 2
+    if n <= max_points:
+        k = 1
+    parts: list[Any] = []
+    for b in traj.blocks(65536, quats=False):
+        cols = np.column_stack([np.degrees(b.joints), np.degrees(b.joint_velocities),
+                                np.degrees(np.asarray(kin.lock_margin(b.joints), dtype=float))])
+        if k == 1:
+            parts.append((np.asarray(b.times, float), cols))
+            continue
+        starts = np.arange(0, len(b.times), k)
+        ends = np.minimum(starts + k, len(b.times)) - 1
+        lo, hi = np.minimum.reduceat(cols, starts, axis=0), np.maximum.reduceat(cols, starts, axis=0)
+        t2 = np.column_stack([b.times[starts], b.times[ends]]).ravel()
+        parts.append((t2, np.stack([lo, hi], axis=1).reshape(-1, cols.shape[1])))
+    t = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0)
+    c = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 7))
+    return t, c[:, 0:3], c[:, 3:6], c[:, 6]
+
+
 def plan_figure(traj: Any, config: Any, source: str = "") -> Any:
     """The --plot figure (matplotlib, Agg): joint angles, joint rates with the velocity limits, the lock
     margin with the warning threshold as configured; ``source`` (the trajectory file) in the title."""
@@ -146,13 +179,12 @@ def plan_figure(traj: Any, config: Any, source: str = "") -> Any:
     from gimbalctl.kinematics import GimbalKinematics
 
     kin = GimbalKinematics.from_config(config)
-    t = np.asarray(traj.times)
-    margin = np.degrees(np.asarray(kin.lock_margin(traj.joints), dtype=float))
+    t, joints, rates, margin = plot_series(traj, kin)
     thr = math.degrees(float(traj.lock.threshold_rad))
     fig, axs = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
     for i, n in enumerate(AXES):
-        axs[0].plot(t, np.degrees(traj.joints[:, i]), label=n)
-        axs[1].plot(t, np.degrees(traj.joint_velocities[:, i]), label=n)
+        axs[0].plot(t, joints[:, i], label=n)
+        axs[1].plot(t, rates[:, i], label=n)
     vmax = np.degrees(np.asarray(config.max_velocity_rad_s(), dtype=float))
     same = bool(np.allclose(vmax, vmax[0]))
     for i, n in enumerate(AXES):

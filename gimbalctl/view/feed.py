@@ -198,16 +198,31 @@ def plan_timeline(traj: Any, kinematics: Any, max_rows: int = MAX_ROWS) -> dict[
     """The planned trajectory as a timeline (pose = the plan; no ghost, no measured errors)."""
     import numpy as np
 
-    n = len(traj.times)
+    n = len(traj)
     k = max(1, math.ceil(n / max_rows))
-    idx = list(range(0, n, k))
+    idx = np.arange(0, n, k)
     if n and idx[-1] != n - 1:
-        idx.append(n - 1)
-    joints = np.degrees(np.asarray(traj.joints, float)[idx])
-    rates = np.degrees(np.asarray(traj.joint_velocities, float)[idx])
-    quats = np.asarray(kinematics.forward(np.asarray(traj.joints, float)[idx]), float)
+        idx = np.append(idx, n - 1)
+    # every k-th sample and the last, read block by block (a long plan's samples are never all held)
+    picked_t, picked_j, picked_v = [], [], []
+    blocks = traj.blocks(quats=False) if hasattr(traj, "blocks") else None
+    if blocks is None:
+        picked_t, picked_j, picked_v = [np.asarray(traj.times, float)[idx]], [np.asarray(traj.joints, float)[idx]], \
+            [np.asarray(traj.joint_velocities, float)[idx]]
+    else:
+        for b in blocks:
+            m = len(b.times)
+            sel = idx[(idx >= b.start) & (idx < b.start + m)] - b.start
+            picked_t.append(np.asarray(b.times, float)[sel])
+            picked_j.append(np.asarray(b.joints, float)[sel])
+            picked_v.append(np.asarray(b.joint_velocities, float)[sel])
+    times = np.concatenate(picked_t) if picked_t else np.zeros(0)
+    joints_rad = np.concatenate(picked_j) if picked_j else np.zeros((0, 3))
+    joints = np.degrees(joints_rad)
+    rates = np.degrees(np.concatenate(picked_v) if picked_v else np.zeros((0, 3)))
+    quats = np.asarray(kinematics.forward(joints_rad), float).reshape(-1, 4)
     rows = []
-    for i, t in enumerate(np.asarray(traj.times, float)[idx]):
+    for i, t in enumerate(times):
         j = [float(v) for v in joints[i]]
         rows.append({"t": float(t), "t_src": float(t), "phase": "plan", "mode": None, "joints_deg": j,
                      "q": [float(v) for v in quats[i]], "ghost_joints_deg": None, "ghost_q": None, "ref_q": None,
