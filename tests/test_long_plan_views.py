@@ -68,3 +68,44 @@ def test_the_view_timeline_of_a_lazy_plan_equals_the_one_of_its_arrays():
     assert a["every"] == b["every"] > 1 and a["source_rows"] == b["source_rows"] == len(tr)
     assert a["rows"] == b["rows"]
     assert a["rows"][-1]["t"] == float(eager.times[-1])
+
+
+def _pan_move():
+    return plan([Waypoint(joints=[0.0, 0.0, 0.0]), Waypoint(joints=[1.0, 0.0, 0.0])], KIN,
+                CFG.max_velocity_rad_s(), CFG.max_accel_rad_s2(), sample_dt=0.0002)
+
+
+def test_a_joint_at_rest_peaks_at_plus_zero():
+    """Not -0.0 (max(0.0, -0.0)): the plan report would print 'peak rate -0.0 (-0%)' for a still joint."""
+    tr = _pan_move()
+    for peaks in (tr.peak_velocity, tr.peak_accel):
+        assert peaks[0] > 0 and all(p == 0.0 and not np.signbit(p) for p in peaks[1:])
+
+
+def test_threads_asking_for_the_arrays_at_once_get_one_materialisation():
+    import threading
+
+    tr = _pan_move()
+    assert not tr.materialised
+    ids: list[int] = []
+    barrier = threading.Barrier(4)
+
+    def read():
+        barrier.wait()
+        ids.append(id(tr.joints))
+
+    threads = [threading.Thread(target=read) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(ids) == 4 and len(set(ids)) == 1
+
+
+def test_an_array_set_on_a_lazy_plan_replaces_it():
+    tr = _pan_move()
+    times = tr.times * 2
+    tr2 = _pan_move()
+    tr2.times = times
+    assert tr2.materialised and tr2.times is times and tr2.duration == times[-1]
+    assert np.array_equal(tr2.joints, tr.joints)

@@ -117,7 +117,7 @@ def verify(grid: SampleGrid, margins: bool) -> tuple[FloatArray, FloatArray, Flo
         pa = np.maximum(pa, np.maximum(a.max(axis=0), -a.min(axis=0)))
         if m is not None:
             m[b.start:b.start + len(b.times)] = GimbalKinematics.lock_margin(b.joints)
-    return pv, pa, m
+    return pv + 0.0, pa + 0.0, m          # + 0.0: a joint at rest peaks at 0.0, not max(0.0, -0.0) = -0.0
 
 
 def grid_lock_report(grid: SampleGrid, m: FloatArray, threshold_rad: float,

@@ -7,6 +7,7 @@ Messages count waypoints from 1, as the trajectory files do; segment k goes from
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -406,6 +407,12 @@ class SampleBlock:
 
 
 _ARRAYS = ("times", "quats", "joints", "joint_velocities", "joint_accelerations")
+_MATERIALISE = threading.Lock()           # module-wide (a lock per trajectory would not pickle)
+
+
+def _field(name: str, doc: str) -> property:
+    """A sample array of a Trajectory: materialised when read; a value set replaces it."""
+    return property(lambda self: self._array(name), lambda self, v: self._set_array(name, v), doc=doc)
 
 
 class Trajectory:
@@ -450,14 +457,21 @@ class Trajectory:
 
     def _array(self, name: str) -> FloatArray:
         if self._arrays is None:
-            self._arrays = dict(zip(_ARRAYS, self.grid.arrays()))
+            with _MATERIALISE:                # two threads asking at once: one builds, both get the same
+                if self._arrays is None:
+                    self._arrays = dict(zip(_ARRAYS, self.grid.arrays()))
         return self._arrays[name]
 
-    times = property(lambda self: self._array("times"), doc="(N,) s")
-    quats = property(lambda self: self._array("quats"), doc="(N, 4) w, x, y, z")
-    joints = property(lambda self: self._array("joints"), doc="(N, 3) rad")
-    joint_velocities = property(lambda self: self._array("joint_velocities"), doc="(N, 3) rad/s")
-    joint_accelerations = property(lambda self: self._array("joint_accelerations"), doc="(N, 3) rad/s^2")
+    def _set_array(self, name: str, value: FloatArray) -> None:
+        self._array(name)
+        assert self._arrays is not None
+        self._arrays[name] = value
+
+    times = _field("times", "(N,) s")
+    quats = _field("quats", "(N, 4) w, x, y, z")
+    joints = _field("joints", "(N, 3) rad")
+    joint_velocities = _field("joint_velocities", "(N, 3) rad/s")
+    joint_accelerations = _field("joint_accelerations", "(N, 3) rad/s^2")
 
     def blocks(self, size: int = 65536, quats: bool = True) -> Iterator[Any]:
         """The samples in blocks (:class:`SampleBlock`: start, times, joints, joint_velocities,
