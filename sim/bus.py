@@ -88,6 +88,17 @@ class ServoSpec:
     items: dict = field(default_factory=dict)
 
 
+def _write_goals(prm: bytes, by_id: dict, now: float) -> None:
+    """The Sync Write of Goal Position (4 bytes a servo, no ID shared), the streaming case: each servo's
+    ``_write_goal_value`` (its checks and profile plan) straight from the packet's words."""
+    unpack = _S32.unpack_from
+    get = by_id.get
+    for k in range(4, len(prm), 5):
+        s = get(prm[k])
+        if s is not None:
+            s._write_goal_value(unpack(prm, k + 1)[0], now)
+
+
 class SimulatedBus:
     """A Protocol 2.0 bus of :class:`VirtualServo` objects.
 
@@ -216,12 +227,7 @@ class SimulatedBus:
                     by_id = c[4]
                     if by_id is not None and prm[:4] == _GOAL4 and (len(prm) - 4) % 5 == 0:
                         # Goal Position, 4 bytes, no ID shared: the streaming case of _sync_write
-                        unpack = _S32.unpack_from
-                        get = by_id.get
-                        for k in range(4, len(prm), 5):
-                            s = get(prm[k])
-                            if s is not None:
-                                s._write_goal_value(unpack(prm, k + 1)[0], now)
+                        _write_goals(prm, by_id, now)
                         return b""
                     self._sync_write(prm, listening, now, by_id)
                     return b""
@@ -419,12 +425,7 @@ class SimulatedBus:
         if n == 0 or (len(prm) - 4) % (n + 1):
             return
         if addr == 116 and n == 4 and by_id is not None:  # Goal Position, the streaming case
-            unpack = _S32.unpack_from
-            get = by_id.get
-            for k in range(4, len(prm), 5):
-                s = get(prm[k])
-                if s is not None:
-                    s._write_goal_value(unpack(prm, k + 1)[0], now)
+            _write_goals(prm, by_id, now)
             return
         goal_fast = addr == 116 and n == 4
         for k in range(4, len(prm), n + 1):

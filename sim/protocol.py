@@ -287,6 +287,23 @@ class CorruptPacket(NamedTuple):
     raw_len: int
 
 
+def _accept(seen: dict, data: bytes, n: int, m: int) -> list:
+    """The fast path's result for one whole, CRC-checked packet ``data`` (``n`` bytes, CRC at ``m``):
+    [] for a status packet, else the Packet with its parameters unstuffed; memoised in ``seen``."""
+    inst = data[7]
+    if inst == INST_STATUS:
+        res: list = []
+    else:
+        prm = data[8:m]
+        if _PAT_STUFFED in prm:
+            prm = prm.replace(_PAT_STUFFED, _PAT)
+        res = [_tuple_new(Packet, (data[4], inst, prm, n))]
+    if len(seen) >= 512:
+        seen.clear()
+    seen[data] = res
+    return res
+
+
 class PacketParser:
     """Device-side receiver: frames packets by LENGTH from an arbitrary byte stream.
 
@@ -346,18 +363,7 @@ class PacketParser:
                                  else struct.Struct(f"<{half}H").unpack_from)(data, pn):
                         st = w[st ^ word]
                     if st == (data[m] << 8) | data[m + 1]:
-                        inst = data[7]
-                        if inst == INST_STATUS:
-                            res = []
-                        else:
-                            prm = data[8:m]
-                            if _PAT_STUFFED in prm:
-                                prm = prm.replace(_PAT_STUFFED, _PAT)
-                            res = [_tuple_new(Packet, (data[4], inst, prm, n))]
-                        if len(seen) >= 512:
-                            seen.clear()
-                        seen[data] = res
-                        return res
+                        return _accept(seen, data, n, m)
             elif n >= 10 and data[:4] == HEADER:
                 length = data[5] | (data[6] << 8)
                 if length + 7 == n and data[4] in _VALID_IDS:  # (n < 18: LENGTH 3..10)
@@ -372,18 +378,7 @@ class PacketParser:
                     else:
                         ok = st == (data[m] << 8) | data[m + 1]
                     if ok:
-                        inst = data[7]
-                        if inst == INST_STATUS:
-                            res = []
-                        else:
-                            prm = data[8:m]
-                            if _PAT_STUFFED in prm:
-                                prm = prm.replace(_PAT_STUFFED, _PAT)
-                            res = [_tuple_new(Packet, (data[4], inst, prm, n))]
-                        if len(seen) >= 512:
-                            seen.clear()
-                        seen[data] = res
-                        return res
+                        return _accept(seen, data, n, m)
         buf += data
         out: list = []
         while True:
