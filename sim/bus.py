@@ -27,7 +27,6 @@ from __future__ import annotations
 import threading
 import tomllib
 from dataclasses import dataclass, field
-from math import floor
 from pathlib import Path
 
 from .clock import WallClock
@@ -450,7 +449,6 @@ class SimulatedBus:
             # the motion segments, packet from a cached header CRC
             get = by_id.get
             w = _WORD_TABLE
-            pack = _S32.pack_into
             for dev_id in prm[4:]:
                 s = get(dev_id)
                 if s is None:
@@ -458,18 +456,7 @@ class SimulatedBus:
                 mem = s.mem
                 if not mem[68]:
                     continue
-                # = s._present_position_int(now), inline (the value also goes into the table)
-                segs = s._segs
-                ns = len(segs)
-                i = 0  # the last segment begun by now, searched from the start: where a new plan is
-                while i + 1 < ns and segs[i + 1][0] <= now:
-                    i += 1
-                t0, p0, v0, a = segs[i]
-                dt = now - t0
-                if dt > 0:
-                    p0 = p0 + v0 * dt if a == 0.0 else p0 + v0 * dt + 0.5 * a * dt * dt
-                pi = int(floor(p0 + 0.5))
-                pack(mem, 132, pi)
+                pi = s._present_position_int(now)      # (the value also goes into the table)
                 err = 0x80 if mem[70] else 0
                 u = pi & 0xFFFFFFFF
                 if (u & 0xFF00) == 0xFF00 and ((u & 0xFFFFFF) == 0xFDFFFF or (u >> 8) == 0xFDFFFF):  # stuffing
