@@ -11,7 +11,7 @@ alike:
   process (wall clock, servos moving);
 * ``bare``    - the same SimPortHandler glue on a bare stand-in for the servo model doing only
   the work this model cannot skip (the CRC check of each request, one profile plan per goal with
-  sim.stream.plan_fast, the position evaluated per read, three status packets and their CRCs;
+  sim.motion.plan_fast, the position evaluated per read, three status packets and their CRCs;
   none of the checks): what any implementation of this model costs at least; it shows how far a
   target is from the model's own floor.
 
@@ -43,8 +43,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from sim import SimClock, SimulatedBus  # noqa: E402
+from sim.motion import plan_fast  # noqa: E402
 from sim.protocol import _UNPACKERS, _WORD_TABLE, crc16, u32_status_prefix  # noqa: E402
-from sim.stream import plan_fast  # noqa: E402
 from sim.table import ACC_UNIT_TICKS_S2, VEL_UNIT_TICKS_S  # noqa: E402
 from sim.transport import SimPortHandler  # noqa: E402
 

@@ -28,7 +28,7 @@ from .table import (
     VEL_UNIT_TICKS_S,
 )
 
-__all__ = ["plan_segments", "profile_time_s", "MotionMixin"]
+__all__ = ["plan_segments", "plan_fast", "profile_time_s", "MotionMixin"]
 
 
 def _sign(x: float) -> float:
@@ -53,63 +53,72 @@ def plan_segments(t0: float, p0: float, v0: float, goal: float, vmax: float, ama
             return [(t, goal, 0.0, 0.0)], t, "rect"
         dur = abs(d) / vmax
         return [(t, p, vmax if d > 0 else -vmax, 0.0), (t + dur, goal, 0.0, 0.0)], t + dur, "rect"
-    return _plan_finite(t0, float(p0), float(v0), float(goal), vmax, amax)
+    segs, t, ptype = plan_fast(t0, float(p0), float(v0), float(goal), vmax, amax, 2 * amax, 2 * vmax * vmax)
+    return segs, t, "tri" if ptype == 2 else "trap"
 
 
-def _plan_finite(t: float, p: float, v: float, goal: float, vmax: float, amax: float):
-    """:func:`plan_segments` for a finite ``amax``, all arguments already floats."""
+def plan_fast(t: float, p: float, v: float, goal: float, vmax: float, amax: float, a2: float, vv2: float):
+    """:func:`plan_segments` for a finite ``amax``, all arguments floats, with ``a2 = 2 * amax`` and
+    ``vv2 = 2 * vmax * vmax`` precomputed (the goal hot path keeps them per table epoch):
+    ``(segments, t_end, Moving Status profile type)``: 2 triangular, 3 trapezoidal."""
     d = goal - p
     segs = []
     if v != 0.0:
-        sv = 1.0 if v > 0 else -1.0
-        if (d * sv <= 0) or v * v / (2 * amax) > abs(d) + 1e-9:  # away from the goal, or overshoot
-            td = abs(v) / amax
-            a = -sv * amax
+        if v > 0:
+            brake = d <= 0 or v * v / a2 > (d if d >= 0 else -d) + 1e-9
+        else:
+            brake = d >= 0 or v * v / a2 > (d if d >= 0 else -d) + 1e-9
+        if brake:  # away from the goal, or an overshoot: brake to rest first
+            td = (v if v >= 0 else -v) / amax
+            a = -amax if v > 0 else amax
             segs.append((t, p, v, a))
             p += v * td + 0.5 * a * td * td
             t += td
             v = 0.0
             d = goal - p
-    if abs(d) < 1e-9:
-        segs.append((t, goal, 0.0, 0.0))
-        return segs, t, "tri"
     if d > 0:
         s = 1.0
         dist = d
     else:
         s = -1.0
         dist = -d
+    if dist < 1e-9:
+        segs.append((t, goal, 0.0, 0.0))
+        return segs, t, 2
     u = v * s
-    shape = "trap"
+    ptype = 3
+    sa = s * amax
     if u > vmax:
         ta = (u - vmax) / amax
-        segs.append((t, p, v, -s * amax))
+        segs.append((t, p, v, -sa))
         p += s * (u * ta - 0.5 * amax * ta * ta)
         t += ta
         peak = vmax
-        cruise = max(0.0, abs(goal - p) - vmax * vmax / (2 * amax))
+        e = goal - p
+        cruise = max(0.0, (e if e >= 0 else -e) - vmax * vmax / a2)
     else:
-        full = (2 * vmax * vmax - u * u) / (2 * amax)
+        full = (vv2 - u * u) / a2
         if full <= dist:
             peak = vmax
             cruise = dist - full
         else:
-            peak = math.sqrt((2 * amax * dist + u * u) / 2)
+            peak = math.sqrt((a2 * dist + u * u) / 2)
             cruise = 0.0
-            shape = "tri"
+            ptype = 2
         ta = (peak - u) / amax
         if ta > 0:
-            segs.append((t, p, s * u, s * amax))
+            segs.append((t, p, s * u, sa))
             p += s * (u * ta + 0.5 * amax * ta * ta)
             t += ta
+    sp = s * peak
     if cruise > 0:
-        segs.append((t, p, s * peak, 0.0))
+        segs.append((t, p, sp, 0.0))
         t += cruise / peak
         p += s * cruise
-    segs.append((t, p, s * peak, -s * amax))
+    segs.append((t, p, sp, -sa))
     t += peak / amax
     segs.append((t, goal, 0.0, 0.0))
-    return segs, t, shape
+    return segs, t, ptype
 
 
 def profile_time_s(delta_ticks: float, pv: int, pa: int, *, time_based: bool = False,

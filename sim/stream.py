@@ -4,14 +4,15 @@ and the velocity-based profile it starts, and the Present Position a Sync Read a
 Same checks, effects and floating-point arithmetic (operation for operation) as the general paths of
 :class:`sim.servo.VirtualServo` and :func:`sim.motion.plan_segments`; only fewer interpreter steps: the
 range a goal must be in and the profile limits kept per table epoch, the velocity-based profile planned
-by :func:`plan_fast` (the general planner with its constants precomputed), other profiles by the
-general path. Tests compare both paths step by step (tests/test_sim_fastpath.py).
+by :func:`sim.motion.plan_fast` (the general path plans with it too), other profiles by the general
+path. Tests compare both paths step by step (tests/test_sim_fastpath.py).
 """
 
 from __future__ import annotations
 
-from math import floor, sqrt
+from math import floor
 
+from .motion import plan_fast
 from .protocol import ERR_DATA_LIMIT, ERR_DATA_RANGE
 from .table import (
     _EPOCH,
@@ -25,72 +26,9 @@ from .table import (
     VEL_UNIT_TICKS_S,
 )
 
-__all__ = ["StreamMixin", "plan_fast"]
+__all__ = ["StreamMixin"]
 
 _pack_s32 = _S32.pack_into
-
-
-def plan_fast(t: float, p: float, v: float, goal: float, vmax: float, amax: float, a2: float, vv2: float):
-    """:func:`sim.motion._plan_finite` (same segments to the last bit) with ``a2 = 2 * amax`` and
-    ``vv2 = 2 * vmax * vmax`` precomputed: ``(segments, t_end, Moving Status profile type)``."""
-    d = goal - p
-    segs = []
-    if v != 0.0:
-        if v > 0:
-            brake = d <= 0 or v * v / a2 > (d if d >= 0 else -d) + 1e-9
-        else:
-            brake = d >= 0 or v * v / a2 > (d if d >= 0 else -d) + 1e-9
-        if brake:  # away from the goal, or an overshoot: brake to rest first
-            td = (v if v >= 0 else -v) / amax
-            a = -amax if v > 0 else amax
-            segs.append((t, p, v, a))
-            p += v * td + 0.5 * a * td * td
-            t += td
-            v = 0.0
-            d = goal - p
-    if d > 0:
-        s = 1.0
-        dist = d
-    else:
-        s = -1.0
-        dist = -d
-    if dist < 1e-9:
-        segs.append((t, goal, 0.0, 0.0))
-        return segs, t, 2
-    u = v * s
-    ptype = 3
-    sa = s * amax
-    if u > vmax:
-        ta = (u - vmax) / amax
-        segs.append((t, p, v, -sa))
-        p += s * (u * ta - 0.5 * amax * ta * ta)
-        t += ta
-        peak = vmax
-        e = goal - p
-        cruise = max(0.0, (e if e >= 0 else -e) - vmax * vmax / a2)
-    else:
-        full = (vv2 - u * u) / a2
-        if full <= dist:
-            peak = vmax
-            cruise = dist - full
-        else:
-            peak = sqrt((a2 * dist + u * u) / 2)
-            cruise = 0.0
-            ptype = 2
-        ta = (peak - u) / amax
-        if ta > 0:
-            segs.append((t, p, s * u, sa))
-            p += s * (u * ta + 0.5 * amax * ta * ta)
-            t += ta
-    sp = s * peak
-    if cruise > 0:
-        segs.append((t, p, sp, 0.0))
-        t += cruise / peak
-        p += s * cruise
-    segs.append((t, p, sp, -sa))
-    t += peak / amax
-    segs.append((t, goal, 0.0, 0.0))
-    return segs, t, ptype
 
 
 class StreamMixin:

@@ -5,15 +5,15 @@ a stalled shaft, hardware errors and a tripped Bus Watchdog."""
 
 from __future__ import annotations
 
+import math
 import struct
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sim import SimClock, SimulatedBus
-from sim.motion import _plan_finite
+from sim.motion import plan_fast
 from sim.protocol import _PREFIX_INFO, PacketParser, build_instruction, destuff
-from sim.stream import plan_fast
 from sim.table import _SHAPE_TYPE
 
 BAUD = 1_000_000
@@ -172,6 +172,63 @@ def test_hot_params_follow_each_item_written_at_the_same_instant():
         p.check()
         p.clock.advance(0.2)
         p.check()
+
+
+def _plan_finite(t: float, p: float, v: float, goal: float, vmax: float, amax: float):
+    """The finite-amax profile planner as it was written plainly (before sim.motion.plan_fast replaced it):
+    the reference the planner must equal to the last bit."""
+    d = goal - p
+    segs = []
+    if v != 0.0:
+        sv = 1.0 if v > 0 else -1.0
+        if (d * sv <= 0) or v * v / (2 * amax) > abs(d) + 1e-9:  # away from the goal, or overshoot
+            td = abs(v) / amax
+            a = -sv * amax
+            segs.append((t, p, v, a))
+            p += v * td + 0.5 * a * td * td
+            t += td
+            v = 0.0
+            d = goal - p
+    if abs(d) < 1e-9:
+        segs.append((t, goal, 0.0, 0.0))
+        return segs, t, "tri"
+    if d > 0:
+        s = 1.0
+        dist = d
+    else:
+        s = -1.0
+        dist = -d
+    u = v * s
+    shape = "trap"
+    if u > vmax:
+        ta = (u - vmax) / amax
+        segs.append((t, p, v, -s * amax))
+        p += s * (u * ta - 0.5 * amax * ta * ta)
+        t += ta
+        peak = vmax
+        cruise = max(0.0, abs(goal - p) - vmax * vmax / (2 * amax))
+    else:
+        full = (2 * vmax * vmax - u * u) / (2 * amax)
+        if full <= dist:
+            peak = vmax
+            cruise = dist - full
+        else:
+            peak = math.sqrt((2 * amax * dist + u * u) / 2)
+            cruise = 0.0
+            shape = "tri"
+        ta = (peak - u) / amax
+        if ta > 0:
+            segs.append((t, p, s * u, s * amax))
+            p += s * (u * ta + 0.5 * amax * ta * ta)
+            t += ta
+    if cruise > 0:
+        segs.append((t, p, s * peak, 0.0))
+        t += cruise / peak
+        p += s * cruise
+    segs.append((t, p, s * peak, -s * amax))
+    t += peak / amax
+    segs.append((t, goal, 0.0, 0.0))
+    return segs, t, shape
 
 
 @given(st.floats(0, 1e3), st.floats(-1e5, 1e5), st.floats(-5e3, 5e3),
