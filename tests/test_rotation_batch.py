@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as R
 from scipy.spatial.transform import Slerp
+from test_kinematics import _sequential
 
 from gimbalctl import ikpath
 from gimbalctl import rotation as rt
@@ -23,14 +24,7 @@ D = math.radians
 
 def sequential(kin, q, near):
     """One sample at a time, each near the previous answer: the reference the batch must equal."""
-    ref, out = near, []
-    for i, qq in enumerate(q):
-        try:
-            ref = kin.inverse(qq, near=ref)
-        except UnreachableError as exc:
-            raise UnreachableError(str(exc), index=i) from None
-        out.append(ref)
-    return np.array(out).reshape(-1, 3)
+    return _sequential(kin, q, near).reshape(-1, 3)
 
 
 def assert_batch_is_sequential(kin, q, near, atol=1e-9):
