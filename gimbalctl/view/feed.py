@@ -205,17 +205,11 @@ def plan_timeline(traj: Any, kinematics: Any, max_rows: int = MAX_ROWS) -> dict[
         idx = np.append(idx, n - 1)
     # every k-th sample and the last, read block by block (a long plan's samples are never all held)
     picked_t, picked_j, picked_v = [], [], []
-    blocks = traj.blocks(quats=False) if hasattr(traj, "blocks") else None
-    if blocks is None:
-        picked_t, picked_j, picked_v = [np.asarray(traj.times, float)[idx]], [np.asarray(traj.joints, float)[idx]], \
-            [np.asarray(traj.joint_velocities, float)[idx]]
-    else:
-        for b in blocks:
-            m = len(b.times)
-            sel = idx[(idx >= b.start) & (idx < b.start + m)] - b.start
-            picked_t.append(np.asarray(b.times, float)[sel])
-            picked_j.append(np.asarray(b.joints, float)[sel])
-            picked_v.append(np.asarray(b.joint_velocities, float)[sel])
+    for b in traj.blocks(quats=False):
+        sel = idx[(idx >= b.start) & (idx < b.start + len(b.times))] - b.start
+        picked_t.append(np.asarray(b.times, float)[sel])
+        picked_j.append(np.asarray(b.joints, float)[sel])
+        picked_v.append(np.asarray(b.joint_velocities, float)[sel])
     times = np.concatenate(picked_t) if picked_t else np.zeros(0)
     joints_rad = np.concatenate(picked_j) if picked_j else np.zeros((0, 3))
     joints = np.degrees(joints_rad)
