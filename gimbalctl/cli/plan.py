@@ -141,11 +141,9 @@ def plot_series(traj: Any, kin: Any, max_points: int = PLOT_POINTS) -> tuple[Any
     import numpy as np
 
     n = len(traj)
-    k = 1
-    while n > k * max_points // 2 and k < 65536:
+    k = 1                                 # 2 points a bucket of k: at most max_points in all
+    while n > max_points and 2 * n > k * max_points and k < 65536:
         k *= 2
-    if n <= max_points:
-        k = 1
     parts: list[Any] = []
     for b in traj.blocks(65536, quats=False):
         cols = np.column_stack([np.degrees(b.joints), np.degrees(b.joint_velocities),
