@@ -8,7 +8,7 @@ from __future__ import annotations
 import tracemalloc
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gimbalctl.planning import timing
@@ -29,6 +29,15 @@ def _path(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     return s, q, d[:-1].copy(), d[1:].copy()
 
 
+def _first_solve(solver, cap) -> None:
+    """The first solve of a random path; about 1 in 300 of them has a corner with no stop there (no
+    admissible speed): not a case for these tests."""
+    try:
+        solver.solve(None, cap)
+    except ValueError:
+        assume(False)
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 10_000), n=st.integers(5, 900), changes=st.lists(
     st.tuples(st.floats(0, 1), st.floats(0, 1), st.floats(0.05, 4.0)), min_size=1, max_size=4))
@@ -37,7 +46,7 @@ def test_incremental_resolve_equals_a_full_solve(seed, n, changes):
     rows = timing.Rows(s, q, m0, m1, V, A)
     inc = timing.Solver(rows)
     cap = np.full(n, np.inf)
-    inc.solve(None, cap)
+    _first_solve(inc, cap)
     for a, b, c in changes:                       # caps set, moved and removed, one solve after each
         i0, i1 = sorted((int(a * n), int(b * n)))
         cap = cap.copy()
@@ -58,7 +67,7 @@ def test_rescaled_rows_equal_rebuilt_rows_and_their_solve(seed, n, frac, k):
     sv[pick] = k
     sa[pick[::-1]] = k * k
     inc = timing.Solver(timing.Rows(s, q, m0, m1, V, A))
-    inc.solve(None, None)
+    _first_solve(inc, None)
     inc.rescale(sv, sa)
     ref_rows = timing.Rows(s, q, m0, m1, V, A)
     ref_rows.sv[:], ref_rows.sa[:] = sv, sa
