@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["Interrupted", "handle_signals", "protected", "pending", "SIGNALS"]
+__all__ = ["Interrupted", "handle_signals", "protected", "pending", "block_for_exit", "SIGNALS"]
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +96,14 @@ def handle_signals(keep_after_interrupt: bool = False) -> Iterator[None]:
         if not (interrupted and keep_after_interrupt):
             for s, h in old.items():
                 signal.signal(s, h)
+
+
+def block_for_exit() -> None:
+    """For a process on its way out after an interrupt (the stop done, the report printed): block the three
+    signals until it exits, so one more Ctrl-C during the interpreter's exit (which restores the default
+    actions) cannot kill it by the signal instead of the exit code it chose."""
+    if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
+        signal.pthread_sigmask(signal.SIG_BLOCK, set(SIGNALS))
 
 
 @contextlib.contextmanager

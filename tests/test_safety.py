@@ -345,10 +345,14 @@ def test_a_second_ctrl_c_waits_for_the_stop(served_sim, tmp_path):
     time.sleep(0.03)                         # well inside the stop
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 130, err
-    assert "interrupted by SIGINT" in err and "the stop finishes first" in err
+    assert proc.returncode == 130, err       # whenever the second signal came: never killed by it
+    assert "interrupted by SIGINT" in err
     _rows, stop = _stop_rows(rec)
     _assert_decelerated(stop)
+    # a loaded host can be late at the first signal: the servos then stood at their last goal and the stop
+    # was over in a cycle or two, before the second signal; when the stop ran past it, it was deferred
+    if len(stop) * 0.01 >= 0.1:
+        assert "the stop finishes first" in err, err
 
 
 @pytest.mark.pty
@@ -433,3 +437,17 @@ def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_e
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+@pytest.mark.parametrize("block", [True, False])
+def test_a_signal_after_the_interrupted_report_cannot_change_the_exit_code(block):
+    """block_for_exit: once the stop is done and reported, one more signal (even during the interpreter's
+    exit, where the default actions are back) leaves the exit code the process chose (130), where it
+    would otherwise kill it by the signal (returncode -2)."""
+    code = ("import os, signal, sys\n"
+            "from gimbalctl import interrupts\n"
+            f"{'interrupts.block_for_exit()' if block else 'pass'}\n"
+            "os.kill(os.getpid(), signal.SIGINT)\n"
+            "sys.exit(130)\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=str(REPO), env=_env(), capture_output=True, text=True)
+    assert proc.returncode == (130 if block else -signal.SIGINT), proc.stderr

@@ -48,7 +48,7 @@ from gimbalctl.errors import (
     TrajectoryFileError,
     UnreachableError,
 )
-from gimbalctl.interrupts import Interrupted, handle_signals, pending
+from gimbalctl.interrupts import Interrupted, block_for_exit, handle_signals, pending
 
 __all__ = ["main", "build_parser", "EXIT_CODES", "exit_code_for", "UsageError", "MissingDependencyError"]
 
@@ -352,6 +352,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             code, label = exit_code_for(exc)
             late = [signal.Signals(s).name for s in pending()]
             err(label + (f" (then {', '.join(late)} during the stop, which finished first)" if late else ""))
+            if process:
+                block_for_exit()
             return code
         except BrokenPipeError:
             # stdout closed early (e.g. piped into `head`): not an error worth a traceback.
