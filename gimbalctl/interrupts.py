@@ -50,11 +50,17 @@ _pending: list[int] = []
 #: at once (the host was late, so the servos stood at their last goal) when the second Ctrl-C comes
 RAISE_GRACE_S = 0.5
 _raised_at = -math.inf
+#: set when a process's handle_signals(keep_after_interrupt=True) block ended in Interrupted: the process is
+#: on its way out (report, exit), so no later signal raises again, however long after the first it comes
+_exiting = False
 
 
 def _handler(signum: int, frame: Any) -> None:
     global _raised_at
     now = time.monotonic()
+    if _exiting:
+        _pending.append(signum)
+        return
     if _depth > 0 or now - _raised_at < RAISE_GRACE_S:
         _pending.append(signum)
         log.warning("%s during the stop: the stop finishes first", signal.Signals(signum).name)
@@ -78,19 +84,23 @@ def handle_signals(keep_after_interrupt: bool = False) -> Iterator[None]:
     """Install the handler for SIGINT, SIGTERM and SIGHUP for the duration (restoring the old ones).
 
     ``keep_after_interrupt`` (a process on its way out): when the block ends in :class:`Interrupted`, the
-    handler stays, so a second Ctrl-C during the report and the interpreter's exit is deferred like one
-    inside the stop (within ``RAISE_GRACE_S``) instead of killing the process with the default action."""
+    handler stays and raises no more (whenever the next signal comes), so a second Ctrl-C during the report
+    is remembered instead of raising out of it or killing the process with the default action; the caller
+    then calls :func:`block_for_exit`."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    global _exiting
     old = {s: signal.signal(s, _handler) for s in SIGNALS}
     _pending.clear()
     _clear_raised()
+    _exiting = False
     interrupted = False
     try:
         yield
     except Interrupted:
         interrupted = True
+        _exiting = keep_after_interrupt
         raise
     finally:
         if not (interrupted and keep_after_interrupt):
@@ -99,11 +109,16 @@ def handle_signals(keep_after_interrupt: bool = False) -> Iterator[None]:
 
 
 def block_for_exit() -> None:
-    """For a process on its way out after an interrupt (the stop done, the report printed): block the three
-    signals until it exits, so one more Ctrl-C during the interpreter's exit (which restores the default
-    actions) cannot kill it by the signal instead of the exit code it chose."""
-    if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
-        signal.pthread_sigmask(signal.SIG_BLOCK, set(SIGNALS))
+    """For a process on its way out after an interrupt (the stop done, the report printed): ignore the three
+    signals until it exits, so one more Ctrl-C cannot kill it by the signal instead of the exit code it chose.
+
+    Ignoring (``SIG_IGN``) is process-wide and survives the interpreter's finalization, which puts the default
+    action back for a Python handler. Blocking them in the main thread is not enough: the kernel then delivers
+    the signal to another thread (the record writer, the serial port's), and the default action kills the
+    process (returncode -2)."""
+    if threading.current_thread() is threading.main_thread():
+        for s in SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
 
 
 @contextlib.contextmanager

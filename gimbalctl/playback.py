@@ -167,6 +167,7 @@ class _Run:
     max_err_deg: float = 0.0
     final_err_deg: float = float("nan")
     joints: Any = None              # last measured joints
+    velocity: Any = None            # last measured joint velocities (rad/s)
     t_read: float = 0.0
     t_base: float = 0.0             # clock time of trajectory time 0 (for record times)
     tau: float = 0.0                # trajectory time of the last cycle
@@ -207,9 +208,9 @@ def _run(gimbal: Any, trajectory: Any, rate_hz: float | None, record: str | os.P
     premove_s = 0.0
     aborted = False
     try:
-        state, joints, _vel = gimbal._read()
+        state, joints, vel = gimbal._read()
         gimbal._check_hardware(state)
-        ctx.joints, ctx.t_read = joints, state.t_s
+        ctx.joints, ctx.velocity, ctx.t_read = joints, vel, state.t_s
         start = gimbal._planning_joints(joints)
         ctx.gov.start(start, clock.now())
         first = np.asarray(trajectory.sample(0.0), float)
@@ -301,9 +302,9 @@ def _cycle(ctx: _Run, phase: str, tau: float) -> None:
     """Read the servos, record the row, run the checks (hardware, tracking against what the goals sent
     let the servos reach, stall), report progress."""
     g = ctx.gimbal
-    state, joints_arr, _ = g._read()
+    state, joints_arr, vel = g._read()
     joints = joints_arr.tolist()                 # scalar maths from here: no per-cycle array temporaries
-    ctx.joints, ctx.t_read, ctx.tau = joints_arr, state.t_s, tau
+    ctx.joints, ctx.velocity, ctx.t_read, ctx.tau = joints_arr, vel, state.t_s, tau
     ctx.cycles += 1
     cmd = ctx.gov.reachable(state.t_s)
     q_cmd = chain(*cmd)
@@ -411,9 +412,14 @@ def _settle(ctx: _Run) -> None:
 
 
 def _stop_state(ctx: _Run, exc: BaseException | None) -> tuple[list[float], list[float]]:
-    """(position, velocity) per joint the stop starts from: the commanded state (the last goal and its step
-    velocity; at rest when the host is late) where the servo follows it, else the measured position at
-    rest (an axis that lags or is faulted holds where it is). After a bus failure: the commanded state."""
+    """(position, velocity) per joint at the last goal's time that the stop starts from.
+
+    Where the servo follows the goals: the commanded state (the last goal and its step velocity; at rest
+    when the host is late, as the servos then reached it and stopped). Where it does not (it lags, or is
+    blocked): its measured state, the position carried to the last goal's time at its measured velocity
+    (so a lagging servo still moving is slowed down from where it is, not sent back to a stale reading; a
+    blocked one holds). A faulted axis holds at its measured position. After a bus failure: the commanded
+    state. docs/safety.md has the reasoning."""
     gov = ctx.gov
     assert gov.goal is not None
     _h, late = gov.horizon(ctx.gimbal.clock.now())
@@ -422,12 +428,21 @@ def _stop_state(ctx: _Run, exc: BaseException | None) -> tuple[list[float], list
         return p0, v0
     faulted = exc.axis if isinstance(exc, ServoFaultError) else None
     m = ctx.gimbal._planning_joints(np.asarray(ctx.joints, float))
+    vm = [0.0, 0.0, 0.0] if ctx.velocity is None else [float(v) for v in ctx.velocity]
+    dt = min(max(gov.t_goal - ctx.t_read, 0.0), ctx.period)
+    lo, hi, vmax = gov.limits.lower, gov.limits.upper, gov.limits.max_velocity
     for j, ax in enumerate(ctx.gimbal.config.axis_list):
-        # the measurement was read a period before the last goal went out: a servo that follows is up to
-        # that goal's step behind it (its step velocity, even when the host is late and it has since stopped)
-        follows = abs(p0[j] - m[j]) <= abs(gov.velocity[j]) * ctx.period + math.radians(0.5)
-        if ax.name == faulted or not follows:
+        if ax.name == faulted:
             p0[j], v0[j] = float(m[j]), 0.0
+            continue
+        # the measurement was read before the last goal went out: a servo that follows is behind that goal by
+        # the goal's step plus its own lag (about a period of its measured speed), whether or not it has
+        # stopped since (a late host)
+        follows = abs(p0[j] - m[j]) <= (abs(gov.velocity[j]) + abs(vm[j])) * ctx.period + math.radians(0.5)
+        if not follows:
+            v = min(max(vm[j], -vmax[j]), vmax[j])
+            p0[j] = min(max(float(m[j]) + v * dt, lo[j]), hi[j])
+            v0[j] = 0.0 if late else v
     return p0, v0
 
 

@@ -311,10 +311,21 @@ def _stop_rows(record: Path):
     return rows, [r for r in rows if r["phase"] == "stop"]
 
 
-def _assert_decelerated(stop_rows, period=0.01):
-    """The stop rows' commanded pan decelerates to rest and ends there."""
-    assert len(stop_rows) >= 2, "no stop rows"
-    cmd = np.array([[float(r[f"cmd_{a}_deg"]) for a in ("pan", "tilt", "roll")] for r in stop_rows])
+def _assert_decelerated(rows, stop_rows, period=0.01):
+    """The stop rows' commanded positions decelerate to rest, end there and never reverse the motion the
+    play rows before them had. One stop row is right when the host was late at the stop (the servos had
+    reached their last goal, a step on from the last play row's, and stopped)."""
+    assert stop_rows, "no stop rows"
+    axes = ("pan", "tilt", "roll")
+    cmd = np.array([[float(r[f"cmd_{a}_deg"]) for a in axes] for r in stop_rows])
+    play = np.array([[float(r[f"cmd_{a}_deg"]) for a in axes] for r in rows if r["phase"] != "stop"][-2:])
+    last_step = play[-1] - play[0]
+    first = cmd[0] - play[-1]
+    assert np.all(first * np.sign(last_step) >= -1e-6), (first, last_step)       # no reversal at the start
+    # the last goal sent (one step on, not recorded) and the stop's first step from it
+    assert np.all(np.abs(first) <= 2 * np.abs(last_step) + 2 * 573 * period * period + 1e-6), (first, last_step)
+    if len(cmd) == 1:
+        return
     steps = np.abs(np.diff(cmd, axis=0))
     assert np.all(steps[-1] < 1e-6), "the stop must end at rest"
     speed = steps.max(axis=1) / period
@@ -332,8 +343,8 @@ def test_sigterm_and_sighup_decelerate_hold_and_save_the_record(served_sim, tmp_
     assert proc.returncode == code, err
     assert f"interrupted by {signal.Signals(sig).name}" in err
     assert "Traceback" not in err
-    _rows, stop = _stop_rows(rec)
-    _assert_decelerated(stop)
+    rows, stop = _stop_rows(rec)
+    _assert_decelerated(rows, stop)
 
 
 @pytest.mark.pty
@@ -347,8 +358,8 @@ def test_a_second_ctrl_c_waits_for_the_stop(served_sim, tmp_path):
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err       # whenever the second signal came: never killed by it
     assert "interrupted by SIGINT" in err
-    _rows, stop = _stop_rows(rec)
-    _assert_decelerated(stop)
+    rows, stop = _stop_rows(rec)
+    _assert_decelerated(rows, stop)
     # a loaded host can be late at the first signal: the servos then stood at their last goal and the stop
     # was over in a cycle or two, before the second signal; when the stop ran past it, it was deferred
     if len(stop) * 0.01 >= 0.1:
@@ -411,8 +422,8 @@ def test_a_second_signal_right_after_the_first_is_deferred_even_if_no_stop_ran()
 
 
 def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_ends():
-    """The CLI process (main() without argv) keeps the handler after an interrupt: a second Ctrl-C while it
-    reports and exits is deferred, not the default action (a raw SIGINT would kill it: returncode -2)."""
+    """The CLI process (main() without argv) keeps the handler after an interrupt: a later Ctrl-C while it
+    reports and exits, however late, is remembered, never raised nor the default action (a raw SIGINT would kill it: returncode -2)."""
     import os
 
     from gimbalctl import interrupts
@@ -427,6 +438,10 @@ def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_e
         os.kill(os.getpid(), signal.SIGINT)               # deferred: no exception here
         time.sleep(0.05)
         assert interrupts.pending() == [signal.SIGINT]
+        time.sleep(interrupts.RAISE_GRACE_S)             # long after the first: still only remembered
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        assert interrupts.pending() == [signal.SIGINT, signal.SIGINT]
         for s, h in old.items():
             signal.signal(s, h)
         with pytest.raises(interrupts.Interrupted):       # the library default: restored after the block
@@ -439,15 +454,50 @@ def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_e
             signal.signal(s, h)
 
 
+@pytest.mark.parametrize("thread", [False, True])
 @pytest.mark.parametrize("block", [True, False])
-def test_a_signal_after_the_interrupted_report_cannot_change_the_exit_code(block):
+def test_a_signal_after_the_interrupted_report_cannot_change_the_exit_code(block, thread):
     """block_for_exit: once the stop is done and reported, one more signal (even during the interpreter's
     exit, where the default actions are back) leaves the exit code the process chose (130), where it
-    would otherwise kill it by the signal (returncode -2)."""
-    code = ("import os, signal, sys\n"
+    would otherwise kill it by the signal (returncode -2). With another thread alive (the record writer,
+    the port's reader) the kernel may deliver the signal to that thread: blocking it in the main thread
+    alone did not cover that (seen in CI)."""
+    code = ("import os, signal, sys, threading, time\n"
             "from gimbalctl import interrupts\n"
-            f"{'interrupts.block_for_exit()' if block else 'pass'}\n"
+            + ("threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n" if thread else "")
+            + f"{'interrupts.block_for_exit()' if block else 'pass'}\n"
             "os.kill(os.getpid(), signal.SIGINT)\n"
+            "time.sleep(0.05)\n"
             "sys.exit(130)\n")
     proc = subprocess.run([sys.executable, "-c", code], cwd=str(REPO), env=_env(), capture_output=True, text=True)
     assert proc.returncode == (130 if block else -signal.SIGINT), proc.stderr
+
+
+def test_signals_during_the_whole_exit_of_an_interrupted_run_leave_130():
+    """The CLI's own exit path with gimbalctl's handler kept (past its grace) and a second thread alive: a
+    burst of signals from outside while the process reports and exits never turns into returncode -2."""
+    code = ("import signal, sys, threading, time\n"
+            "from gimbalctl import interrupts\n"
+            "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
+            "try:\n"
+            "    with interrupts.handle_signals(keep_after_interrupt=True):\n"
+            "        print('ready', flush=True)\n"
+            "        time.sleep(30)\n"
+            "except KeyboardInterrupt:\n"
+            "    time.sleep(0.6)\n"                    # past RAISE_GRACE_S: the kept handler would raise again
+            "    interrupts.block_for_exit()\n"
+            "    print('reported', flush=True)\n"
+            "    time.sleep(0.2)\n"
+            "    sys.exit(130)\n")
+    for _ in range(3):
+        proc = subprocess.Popen([sys.executable, "-c", code], cwd=str(REPO), env=_env(), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGINT)
+        t_end = time.monotonic() + 10
+        while proc.poll() is None and time.monotonic() < t_end:
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.002)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 130, err
+        assert "reported" in out
