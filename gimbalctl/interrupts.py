@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["Interrupted", "handle_signals", "protected", "pending", "block_for_exit", "SIGNALS"]
+__all__ = ["Interrupted", "handle_signals", "install_handler", "protected", "pending", "block_for_exit", "SIGNALS"]
 
 log = logging.getLogger(__name__)
 
@@ -50,8 +50,8 @@ _pending: list[int] = []
 #: at once (the host was late, so the servos stood at their last goal) when the second Ctrl-C comes
 RAISE_GRACE_S = 0.5
 _raised_at = -math.inf
-#: set when a process's handle_signals(keep_after_interrupt=True) block ended in Interrupted: the process is
-#: on its way out (report, exit), so no later signal raises again, however long after the first it comes
+#: set when a process's handle_signals(keep_after=True) block has ended: the process is on its way out
+#: (report, exit), so no later signal raises, however long after the last it comes
 _exiting = False
 
 
@@ -80,36 +80,41 @@ def pending() -> list[int]:
 
 
 @contextlib.contextmanager
-def handle_signals(keep_after_interrupt: bool = False) -> Iterator[None]:
+def handle_signals(keep_after: bool = False) -> Iterator[None]:
     """Install the handler for SIGINT, SIGTERM and SIGHUP for the duration (restoring the old ones).
 
-    ``keep_after_interrupt`` (a process on its way out): when the block ends in :class:`Interrupted`, the
-    handler stays and raises no more (whenever the next signal comes), so a second Ctrl-C during the report
-    is remembered instead of raising out of it or killing the process with the default action; the caller
+    ``keep_after`` (a process on its way out once the block ends): the handler stays after the block,
+    however it ends, and raises no more (whenever the next signal comes): a Ctrl-C during the report is
+    remembered instead of raising out of it or killing the process with the default action. The caller
     then calls :func:`block_for_exit`."""
+    global _exiting
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    global _exiting
     old = {s: signal.signal(s, _handler) for s in SIGNALS}
     _pending.clear()
     _clear_raised()
     _exiting = False
-    interrupted = False
     try:
         yield
-    except Interrupted:
-        interrupted = True
-        _exiting = keep_after_interrupt
-        raise
     finally:
-        if not (interrupted and keep_after_interrupt):
+        if keep_after:
+            _exiting = True
+        else:
             for s, h in old.items():
                 signal.signal(s, h)
 
 
+def install_handler() -> None:
+    """For a process's start-up, before :func:`handle_signals`: from now on the three signals raise
+    :class:`Interrupted` (main thread only; nothing to restore: the process keeps it)."""
+    if threading.current_thread() is threading.main_thread():
+        for s in SIGNALS:
+            signal.signal(s, _handler)
+
+
 def block_for_exit() -> None:
-    """For a process on its way out after an interrupt (the stop done, the report printed): ignore the three
+    """For a process on its way out (the run over, any stop done, the report printed): ignore the three
     signals until it exits, so one more Ctrl-C cannot kill it by the signal instead of the exit code it chose.
 
     Ignoring (``SIG_IGN``) is process-wide and survives the interpreter's finalization, which puts the default

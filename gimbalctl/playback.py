@@ -411,25 +411,26 @@ def _settle(ctx: _Run) -> None:
         k += 1
 
 
-def _stop_state(ctx: _Run, exc: BaseException | None) -> tuple[list[float], list[float]]:
-    """(position, velocity) per joint at the last goal's time that the stop starts from.
+def _stop_state(ctx: _Run, exc: BaseException | None, t_start: float) -> tuple[list[float], list[float]]:
+    """(position, velocity) per joint of the servos at ``t_start``, when the stop's first goal goes out.
 
-    Where the servo follows the goals: the commanded state (the last goal and its step velocity; at rest
-    when the host is late, as the servos then reached it and stopped). Where it does not (it lags, or is
-    blocked): its measured state, the position carried to the last goal's time at its measured velocity
-    (so a lagging servo still moving is slowed down from where it is, not sent back to a stale reading; a
-    blocked one holds). A faulted axis holds at its measured position. After a bus failure: the commanded
-    state. docs/safety.md has the reasoning."""
+    Where the servo follows the goals: the commanded state (the last goal, reached a period after it went
+    out, and its step velocity; at rest when the host is late, as the servos then reached it and stopped).
+    Where it does not (it lags, or is blocked): its measured state carried to ``t_start`` at its measured
+    velocity, up to the last goal, where it would stop (so a lagging servo still running is slowed down
+    from where it is, not sent back to a stale reading; a blocked one holds). A faulted axis holds at its
+    measured position. After a bus failure: the commanded state. docs/governor.md (Stops) has the reasoning.
+    """
     gov = ctx.gov
     assert gov.goal is not None
-    _h, late = gov.horizon(ctx.gimbal.clock.now())
+    _h, late = gov.horizon(t_start)
     p0, v0 = list(gov.goal), list(gov.base_velocity(late))
     if ctx.joints is None or isinstance(exc, CommError):
         return p0, v0
     faulted = exc.axis if isinstance(exc, ServoFaultError) else None
     m = ctx.gimbal._planning_joints(np.asarray(ctx.joints, float))
     vm = [0.0, 0.0, 0.0] if ctx.velocity is None else [float(v) for v in ctx.velocity]
-    dt = min(max(gov.t_goal - ctx.t_read, 0.0), ctx.period)
+    dt = max(t_start - ctx.t_read, 0.0)
     lo, hi, vmax = gov.limits.lower, gov.limits.upper, gov.limits.max_velocity
     for j, ax in enumerate(ctx.gimbal.config.axis_list):
         if ax.name == faulted:
@@ -438,11 +439,17 @@ def _stop_state(ctx: _Run, exc: BaseException | None) -> tuple[list[float], list
         # the measurement was read before the last goal went out: a servo that follows is behind that goal by
         # the goal's step plus its own lag (about a period of its measured speed), whether or not it has
         # stopped since (a late host)
-        follows = abs(p0[j] - m[j]) <= (abs(gov.velocity[j]) + abs(vm[j])) * ctx.period + math.radians(0.5)
-        if not follows:
-            v = min(max(vm[j], -vmax[j]), vmax[j])
-            p0[j] = min(max(float(m[j]) + v * dt, lo[j]), hi[j])
-            v0[j] = 0.0 if late else v
+        goal, x = gov.goal[j], float(m[j])
+        if abs(goal - x) <= (abs(gov.velocity[j]) + abs(vm[j])) * ctx.period + math.radians(0.5):
+            continue
+        v = min(max(vm[j], -vmax[j]), vmax[j])
+        if v * (goal - x) > 0:                        # on its way to the last goal: there by t_start, or not
+            x += v * dt
+            if (x - goal) * v >= 0:
+                x, v = goal, 0.0
+        else:                                         # still, or moving away from it (it turns within a period)
+            x += v * min(dt, ctx.period)
+        p0[j], v0[j] = min(max(x, lo[j]), hi[j]), v
     return p0, v0
 
 
@@ -453,10 +460,11 @@ def _stop(ctx: _Run, exc: BaseException | None) -> None:
     if gov.goal is None:
         return
     clock = g.clock
-    p0, v0 = _stop_state(ctx, exc)
-    gov.start(p0, gov.t_goal, v0)
+    t_start = max(clock.now(), gov.t_goal + ctx.period)  # one goal per period, the stop's first too
+    p0, v0 = _stop_state(ctx, exc, t_start)
+    gov.start(p0, t_start - ctx.period, v0)              # the state the first goal is judged against
     ramp = StopRamp(gov, ctx.period)
-    clock.sleep_until(gov.t_goal + ctx.period)           # one goal per period, the stop's first too
+    clock.sleep_until(t_start)
     t0 = t_next = clock.now()
     read = not isinstance(exc, CommError)
     while True:

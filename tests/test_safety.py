@@ -321,7 +321,8 @@ def _assert_decelerated(rows, stop_rows, period=0.01):
     play = np.array([[float(r[f"cmd_{a}_deg"]) for a in axes] for r in rows if r["phase"] != "stop"][-2:])
     last_step = play[-1] - play[0]
     first = cmd[0] - play[-1]
-    assert np.all(first * np.sign(last_step) >= -1e-6), (first, last_step)       # no reversal at the start
+    # no reversal at the start (within the velocity change of one step: the path itself may turn there)
+    assert np.all(first * np.sign(last_step) >= -2 * 573 * period * period), (first, last_step)
     # the last goal sent (one step on, not recorded) and the stop's first step from it
     assert np.all(np.abs(first) <= 2 * np.abs(last_step) + 2 * 573 * period * period + 1e-6), (first, last_step)
     if len(cmd) == 1:
@@ -431,7 +432,7 @@ def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_e
     old = {s: signal.getsignal(s) for s in interrupts.SIGNALS}
     try:
         with pytest.raises(interrupts.Interrupted):
-            with interrupts.handle_signals(keep_after_interrupt=True):
+            with interrupts.handle_signals(keep_after=True):
                 os.kill(os.getpid(), signal.SIGINT)
                 time.sleep(0.5)
         assert signal.getsignal(signal.SIGINT) is interrupts._handler
@@ -449,7 +450,13 @@ def test_the_process_keeps_deferring_a_second_signal_after_the_interrupted_run_e
                 os.kill(os.getpid(), signal.SIGINT)
                 time.sleep(0.5)
         assert signal.getsignal(signal.SIGINT) is old[signal.SIGINT]
+        with interrupts.handle_signals(keep_after=True):  # a command that ended without a signal
+            pass
+        os.kill(os.getpid(), signal.SIGINT)               # during its report and exit: only remembered
+        time.sleep(0.05)
+        assert interrupts.pending() == [signal.SIGINT]
     finally:
+        interrupts._exiting = False
         for s, h in old.items():
             signal.signal(s, h)
 
@@ -480,7 +487,7 @@ def test_signals_during_the_whole_exit_of_an_interrupted_run_leave_130():
             "from gimbalctl import interrupts\n"
             "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
             "try:\n"
-            "    with interrupts.handle_signals(keep_after_interrupt=True):\n"
+            "    with interrupts.handle_signals(keep_after=True):\n"
             "        print('ready', flush=True)\n"
             "        time.sleep(30)\n"
             "except KeyboardInterrupt:\n"
@@ -501,3 +508,23 @@ def test_signals_during_the_whole_exit_of_an_interrupted_run_leave_130():
         out, err = proc.communicate(timeout=10)
         assert proc.returncode == 130, err
         assert "reported" in out
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_during_the_cli_start_up_gives_its_exit_code_and_one_line(sig, code):
+    """The process installs the handler first thing in main(): a signal while it parses its command line
+    (here: sent from inside the parser's construction) is an interrupted run, not a traceback (SIGINT) or
+    a death by the signal (SIGTERM, returncode -15)."""
+    script = ("import os, signal, sys\n"
+              "from gimbalctl import cli\n"
+              "orig = cli.build_parser\n"
+              "def build():\n"
+              f"    os.kill(os.getpid(), {int(sig)})\n"
+              "    return orig()\n"
+              "cli.build_parser = build\n"
+              "sys.argv = ['gimbalctl', '--port', 'sim://?clock=virtual', 'status']\n"
+              "raise SystemExit(cli.main())\n")
+    proc = subprocess.run([sys.executable, "-c", script], cwd=str(REPO), env=_env(), capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.strip() == f"interrupted by {signal.Signals(sig).name}"

@@ -48,7 +48,7 @@ from gimbalctl.errors import (
     TrajectoryFileError,
     UnreachableError,
 )
-from gimbalctl.interrupts import Interrupted, block_for_exit, handle_signals, pending
+from gimbalctl.interrupts import Interrupted, block_for_exit, handle_signals, install_handler, pending
 
 __all__ = ["main", "build_parser", "EXIT_CODES", "exit_code_for", "UsageError", "MissingDependencyError"]
 
@@ -328,9 +328,24 @@ def attach_negative_values(argv: Sequence[str], value_options: set[str]) -> list
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``gimbalctl`` with ``argv`` (default ``sys.argv[1:]``: the process's own command line); return the
     exit code."""
+    if argv is not None:
+        return _main(argv, process=False)
+    # the process itself (the console script, python -m gimbalctl): a signal from here on gives its exit code
+    # (128 + signum) and one line, during start-up too, and none can change the code once it is chosen
+    install_handler()
+    try:
+        return _main(sys.argv[1:], process=True)
+    except KeyboardInterrupt as exc:       # before the command ran (parsing, logging set-up)
+        code, label = exit_code_for(exc)
+        err(label)
+        return code
+    finally:
+        block_for_exit()
+
+
+def _main(argv: Sequence[str], process: bool) -> int:
     parser = build_parser()
-    process = argv is None
-    argv = attach_negative_values(sys.argv[1:] if argv is None else argv, _value_options(parser))
+    argv = attach_negative_values(argv, _value_options(parser))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help/--version exit 0, errors exit 2
@@ -344,16 +359,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.simplefilter("ignore", PlanWarning)
         warnings.showwarning = _show_warning
         try:
-            # main() without argv is the process itself (the console script, python -m gimbalctl): after an
-            # interrupt it keeps the handler until it exits, so a quick second Ctrl-C never kills it mid-report
-            with handle_signals(keep_after_interrupt=process):
+            # main() without argv is the process itself (the console script, python -m gimbalctl): once the
+            # command is over it keeps the handler, raising no more, then ignores the signals until it exits
+            # (block_for_exit), so a late Ctrl-C never kills it mid-report nor changes its exit code
+            with handle_signals(keep_after=process):
                 return int(args.func(args) or 0)
         except KeyboardInterrupt as exc:
             code, label = exit_code_for(exc)
             late = [signal.Signals(s).name for s in pending()]
             err(label + (f" (then {', '.join(late)} during the stop, which finished first)" if late else ""))
-            if process:
-                block_for_exit()
             return code
         except BrokenPipeError:
             # stdout closed early (e.g. piped into `head`): not an error worth a traceback.
