@@ -449,6 +449,8 @@ def _stop_state(ctx: _Run, exc: BaseException | None, t_start: float) -> tuple[l
                 x, v = goal, 0.0
         else:                                         # still, or moving away from it (it turns within a period)
             x += v * min(dt, ctx.period)
+            if late:
+                v = 0.0
         p0[j], v0[j] = min(max(x, lo[j]), hi[j]), v
     return p0, v0
 
@@ -460,12 +462,11 @@ def _stop(ctx: _Run, exc: BaseException | None) -> None:
     if gov.goal is None:
         return
     clock = g.clock
-    t_start = max(clock.now(), gov.t_goal + ctx.period)  # one goal per period, the stop's first too
-    p0, v0 = _stop_state(ctx, exc, t_start)
-    gov.start(p0, t_start - ctx.period, v0)              # the state the first goal is judged against
+    clock.sleep_until(gov.t_goal + ctx.period)           # one goal per period, the stop's first too
+    t0 = t_next = clock.now()                            # the first goal goes out now: the state of now
+    p0, v0 = _stop_state(ctx, exc, t0)
+    gov.start(p0, t0 - ctx.period, v0)                   # the state the first goal is judged against
     ramp = StopRamp(gov, ctx.period)
-    clock.sleep_until(t_start)
-    t0 = t_next = clock.now()
     read = not isinstance(exc, CommError)
     while True:
         t = clock.now()

@@ -52,7 +52,9 @@ frames = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), max_si
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(finite, min_size=3, max_size=3), frames, st.integers(0, 2**31 - 1), st.integers(0, 999_999_999),
+# sec below 2**31 - 1: the float time sec + nsec * 1e-9 given to vector3_stamped rounds up to the next second
+# near the top (2**31 is past builtin_interfaces/Time's int32 sec: found by hypothesis as a struct.error)
+@given(st.lists(finite, min_size=3, max_size=3), frames, st.integers(0, 2**31 - 2), st.integers(0, 999_999_999),
        st.booleans())
 def test_vector3_stamped_matches_rosbags(v, frame, sec, nsec, little):
     raw = CDR.vector3_stamped(v, frame, sec + nsec * 1e-9)
@@ -176,3 +178,11 @@ def test_the_queryable_documents_are_the_cli_documents():
     assert plan.plan_report is reports.plan_report and status.status_dict is reports.status_dict
     src = __import__("inspect").getsource(serve)
     assert "from gimbalctl.reports import plan_report" in src and "from gimbalctl.reports import status_dict" in src
+
+
+def test_a_time_past_the_int32_seconds_of_ros_time_is_a_clear_error():
+    from gimbalctl.bridge.messages import stamp_of
+
+    assert stamp_of(2**31 - 1.5) == (2**31 - 2, 500_000_000)
+    with pytest.raises(ValueError, match="outside builtin_interfaces/Time"):
+        CDR.vector3_stamped([0.0, 0.0, 0.0], "f", 2.0**31)

@@ -81,9 +81,14 @@ def test_a_lagging_axis_that_is_still_moving_stops_from_where_it_is_when_the_sto
 
 
 def test_an_axis_moving_away_from_its_goal_is_carried_one_period_at_most():
-    p0, v0 = _state(_ctx(now=PERIOD + 0.3, measured=[0.0, 0.0, math.radians(21.0)],
+    """It turns back toward its goal within a period: carried that far; after a gap it has turned, so it
+    holds there (a stop that kept the away velocity drove it 2.5 deg further toward a limit: review)."""
+    p0, v0 = _state(_ctx(now=PERIOD + 0.004, measured=[0.0, 0.0, math.radians(21.0)],
                          velocity_dps=[0.0, 0.0, 50.0]), KeyboardInterrupt())
     assert abs(p0[2] - 21.5) < 1e-9 and abs(v0[2] - 50.0) < 1e-9
+    p0, v0 = _state(_ctx(now=PERIOD + 0.3, measured=[0.0, 0.0, math.radians(21.0)],
+                         velocity_dps=[0.0, 0.0, 50.0]), KeyboardInterrupt())
+    assert abs(p0[2] - 21.5) < 1e-9 and v0[2] == 0.0
 
 
 def test_the_faulted_axis_holds_at_its_measured_position():
@@ -94,12 +99,14 @@ def test_the_faulted_axis_holds_at_its_measured_position():
     assert abs(p0[2] - 11.5) < 1e-9 and v0[2] == 0.0
 
 
-@pytest.mark.parametrize("late_s", [0.0, 0.012, 0.05])
-def test_a_stop_of_a_lagging_servo_never_commands_it_backwards(late_s):
+@pytest.mark.parametrize("late_s, overshoot_s", [(0.0, 0.0), (0.012, 0.0), (0.05, 0.0), (0.0, 0.006),
+                                                 (0.012, 0.02)])
+def test_a_stop_of_a_lagging_servo_never_commands_it_backwards(late_s, overshoot_s):
     """The whole path on the simulated gimbal: pan's Profile Velocity caps it at ~180 deg/s under 240 deg/s
-    goals, so it lags; Ctrl-C once it is 6 deg behind, the host ``late_s`` late. Every stop goal is ahead of
-    the servo in its direction of motion (found by review: 2-6 deg backwards before), and the servo ends at
-    rest no further back than where the interrupt found it."""
+    goals, so it lags; Ctrl-C once it is 6 deg behind, the host ``late_s`` late, and the stop's first sleep
+    ``overshoot_s`` long. Every stop goal is ahead of the servo in its direction of motion (found by review:
+    1-6 deg backwards before), and the servo ends at rest no further back than where the interrupt found
+    it."""
     from conftest import GIMBAL_TOML, attach_sim
 
     from gimbalctl.controller import Gimbal
@@ -120,6 +127,15 @@ def test_a_stop_of_a_lagging_servo_never_commands_it_backwards(late_s):
 
         g._write_joints = spy
         at: dict[str, float] = {}
+        sleep = g.clock.sleep_until
+
+        def late_sleep(t):
+            sleep(t)
+            if at and not at.get("overshot"):            # the stop's first sleep (a preempted host)
+                at["overshot"] = 1.0
+                g.clock.advance(overshoot_s)
+
+        g.clock.sleep_until = late_sleep
 
         def progress(p):
             if p.phase == "play" and not at and sent and math.degrees(sent[-1][1]) - p.joints_deg[0] > 6.0:

@@ -45,7 +45,11 @@ def from_ros_xyzw(q_xyzw: Sequence[float]) -> tuple[float, float, float, float]:
 def stamp_of(t: float | None = None) -> tuple[int, int]:
     """``builtin_interfaces/Time`` (sec, nanosec) of ``t`` seconds since the epoch (default now)."""
     ns = time.time_ns() if t is None else int(round(float(t) * 1e9))
-    return ns // 1_000_000_000, ns % 1_000_000_000
+    sec = ns // 1_000_000_000
+    if not -2**31 <= sec < 2**31:
+        raise ValueError(f"time {t if t is not None else ns * 1e-9!r} s: outside builtin_interfaces/Time, whose sec is "
+                         f"an int32 (-2**31 ... 2**31 - 1 s from the epoch)")
+    return sec, ns % 1_000_000_000
 
 
 @dataclass
