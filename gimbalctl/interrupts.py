@@ -4,7 +4,9 @@
 :class:`Interrupted` (a KeyboardInterrupt carrying ``signum``; exit code 128 + signum: 130, 143, 129).
 :func:`protected` marks a critical section (the controller's stop ramp): a signal arriving inside it is
 remembered, not raised, so the stop finishes and the record is saved; ``pending()`` tells what came. Outside
-:func:`handle_signals` (library use), :func:`protected` itself defers the signals for its duration.
+:func:`handle_signals` (library use), :func:`protected` itself defers the signals for its duration. The
+CLI process (:func:`install_handler` at start-up, ``handle_signals(keep_after=True)``, then
+:func:`block_for_exit`) never dies by a signal nor changes the exit code it chose (docs/governor.md, Signals).
 """
 
 from __future__ import annotations
