@@ -624,6 +624,21 @@ def _sequential(kin, q, near):
     return np.array(seq)
 
 
+def assert_batch_is_sequential(kin, q, near, atol=1e-9, rtol=0.0):
+    """The batch solve of ``q`` equals ``_sequential`` (or fails at the same sample); the batch (or None)."""
+    try:
+        seq = _sequential(kin, q, near).reshape(-1, 3)
+    except UnreachableError as exc:
+        with pytest.raises(UnreachableError) as info:
+            kin.inverse(q, near=near)
+        assert info.value.index == exc.index
+        return None
+    batch = kin.inverse(q, near=near)
+    np.testing.assert_allclose(batch, seq, atol=atol, rtol=rtol)
+    assert kin.within_limits(batch).all()
+    return batch
+
+
 @pytest.mark.parametrize("weights", [(1.0, 1.0, 1.0), (1.0, 4.0, 0.25)])
 def test_long_path_across_blocks_equals_sequential_solves(weights):
     """More than two 8192-sample blocks, with pole passes, pan wraps, branch switches and a limit: the batch
@@ -631,17 +646,7 @@ def test_long_path_across_blocks_equals_sequential_solves(weights):
     kin = GimbalKinematics(lower_rad=(-D(400), -np.pi, -np.pi), upper_rad=(D(400), np.pi, np.pi), weights=weights)
     rng = np.random.default_rng(5)
     q = _random_smooth_path(rng, n_keys=26, samples_per_key=800)[:19_000]   # 19 000 samples: 3 blocks
-    near = np.array([0.2, 0.1, -0.1])
-    try:
-        seq = _sequential(kin, q, near)
-    except UnreachableError as exc:
-        with pytest.raises(UnreachableError) as info:
-            kin.inverse(q, near=near)
-        assert info.value.index == exc.index
-        return
-    batch = kin.inverse(q, near=near)
-    np.testing.assert_allclose(batch, seq, atol=1e-9)
-    assert kin.within_limits(batch).all()
+    assert_batch_is_sequential(kin, q, np.array([0.2, 0.1, -0.1]), rtol=1e-7)
 
 
 @pytest.mark.parametrize("n", [1, 2, 15, 16, 17, 40, 8191, 8192, 8193])

@@ -12,33 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as R
 from scipy.spatial.transform import Slerp
-from test_kinematics import _sequential
+from test_kinematics import assert_batch_is_sequential
 
 from gimbalctl import ikpath
 from gimbalctl import rotation as rt
-from gimbalctl.errors import UnreachableError
 from gimbalctl.kinematics import GimbalKinematics
 
 D = math.radians
-
-
-def sequential(kin, q, near):
-    """One sample at a time, each near the previous answer: the reference the batch must equal."""
-    return _sequential(kin, q, near).reshape(-1, 3)
-
-
-def assert_batch_is_sequential(kin, q, near, atol=1e-9):
-    try:
-        seq = sequential(kin, q, near)
-    except UnreachableError as exc:
-        with pytest.raises(UnreachableError) as info:
-            kin.inverse(q, near=near)
-        assert info.value.index == exc.index
-        return None
-    batch = kin.inverse(q, near=near)
-    np.testing.assert_allclose(batch, seq, atol=atol, rtol=0)
-    assert kin.within_limits(batch).all()
-    return batch
 
 
 def bench_path(n):
